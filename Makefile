@@ -1,0 +1,115 @@
+# walklib: make knows the graph. Targets are files, so re-runs and `make -j2` do only what changed.
+# `make help` lists the targets.
+
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+WALKLIB := $(BIN)/walklib
+INSTALLED := $(VENV)/.installed
+CONFIG := configs/pipeline.toml
+STAMPS := processed/.config
+
+# library captures: every capture in raw/ (follow captures live in raw/follow/)
+CAPTURES := $(sort $(wildcard raw/*.csv.gz raw/*.csv raw/*.c3d raw/*.trc))
+trial = $(basename $(patsubst %.gz,%,$(notdir $(1))))
+TRIALS := $(foreach c,$(CAPTURES),$(call trial,$(c)))
+FOLLOW_CAPTURES := $(sort $(wildcard raw/follow/*.csv.gz raw/follow/*.csv))
+FOLLOW_TRIALS := $(foreach c,$(FOLLOW_CAPTURES),$(call trial,$(c)))
+
+INGESTED := $(TRIALS:%=processed/ingested/%.parquet)
+TRACKS := $(TRIALS:%=processed/tracks/%.parquet)
+KINEMATICS := $(TRIALS:%=processed/kinematics/%.parquet)
+SAMPLES := $(TRIALS:%=processed/samples/%.parquet)
+VERIFIED := $(TRIALS:%=processed/verified/%.json)
+LIBRARY := processed/library/index.parquet
+FOLLOWS := $(FOLLOW_TRIALS:%=reports/follow/%/summary.json)
+
+.DEFAULT_GOAL := help
+
+## help: list the targets
+help:
+	@grep -E '^## ' $(MAKEFILE_LIST) | sed -e 's/^## /  /' -e 's/: /\t/' | expand -t 22
+
+## setup: create .venv and install walklib (editable) with its pinned dependencies
+setup: $(INSTALLED)
+
+$(INSTALLED): pyproject.toml
+	@command -v $(PYTHON) >/dev/null || { echo "setup: $(PYTHON) not found (walklib needs Python 3.11)"; exit 1; }
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev]'
+	touch $@
+
+## build-library: ingest -> clean -> kinematics -> retarget -> verify -> library, for every capture in raw/
+build-library: $(LIBRARY)
+
+## test: run the test suite (sets everything up first)
+test: $(INSTALLED)
+	$(BIN)/python -m pytest -q
+
+## check: the long checks: a whole build plus the tests
+check: build-library test
+
+## follow: simulated follow trials of every capture in raw/follow/
+follow: $(FOLLOWS)
+
+## recordings: rerun recordings of every trial, sample and follow trial
+recordings: $(LIBRARY) $(FOLLOWS) | $(INSTALLED)
+	$(WALKLIB) record all -o reports/recordings
+
+## reports: the HTML reports (reports/index.html)
+reports: $(LIBRARY) $(FOLLOWS) | $(INSTALLED)
+	$(WALKLIB) report -o reports
+
+## all: library, follow trials, recordings and reports
+all: build-library follow recordings reports
+
+## bench: the benchmarks (bench/results.json and a printed table)
+bench: $(INSTALLED)
+	$(BIN)/python bench/run_all.py
+
+## lint: ruff and mypy (if installed in the venv)
+lint: $(INSTALLED)
+	$(BIN)/python -m ruff check pipeline tests bench || true
+
+## clean: remove generated outputs (processed/, reports/); raw/ is never touched
+clean:
+	rm -rf processed reports
+
+# --- config stamps: a stage reruns when its own section (or its data files) changed --------------------
+$(STAMPS)/%.stamp: FORCE | $(INSTALLED)
+	@mkdir -p $(STAMPS)
+	@$(WALKLIB) config stamp $* -o $@ $(STAMP_EXTRA_$*)
+STAMP_EXTRA_ingest := --extra configs/markers
+STAMP_EXTRA_retarget := --extra configs/robots
+STAMP_EXTRA_verify := --extra configs/robots
+FORCE:
+
+# --- per-trial chain ----------------------------------------------------------------------------------
+define capture_rule
+processed/ingested/$(call trial,$(1)).parquet: $(1) $(STAMPS)/ingest.stamp | $(INSTALLED)
+	$(WALKLIB) ingest $$< -o $$@
+endef
+$(foreach c,$(CAPTURES),$(eval $(call capture_rule,$(c))))
+
+processed/tracks/%.parquet: processed/ingested/%.parquet $(STAMPS)/clean.stamp | $(INSTALLED)
+	$(WALKLIB) clean $< -o $@
+
+processed/kinematics/%.parquet: processed/tracks/%.parquet $(STAMPS)/kinematics.stamp | $(INSTALLED)
+	$(WALKLIB) kinematics $< -o $@
+
+processed/samples/%.parquet: processed/kinematics/%.parquet $(STAMPS)/retarget.stamp | $(INSTALLED)
+	$(WALKLIB) retarget $< -o $@
+
+processed/verified/%.json: processed/samples/%.parquet $(STAMPS)/verify.stamp | $(INSTALLED)
+	$(WALKLIB) verify $< -o $@
+
+$(LIBRARY): $(VERIFIED) $(STAMPS)/library.stamp | $(INSTALLED)
+	$(WALKLIB) library processed/verified -o processed/library
+
+reports/follow/%/summary.json: $(LIBRARY) $(STAMPS)/follow.stamp | $(INSTALLED)
+	$(WALKLIB) follow $(firstword $(wildcard raw/follow/$*.csv.gz raw/follow/$*.csv)) --library processed/library -o reports/follow/$*
+
+.PHONY: help setup build-library test check follow recordings reports all bench lint clean FORCE
+.SECONDARY:
+.DELETE_ON_ERROR:

@@ -1,0 +1,149 @@
+"""What every stage command shares: options, the many-files driver, error reporting, progress."""
+
+from __future__ import annotations
+
+import sys
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import click
+
+from pipeline.config import DEFAULT_CONFIG
+from pipeline.errors import WalklibError
+
+config_option = click.option(
+    "--config", "config_path", type=click.Path(dir_okay=False, path_type=Path), default=DEFAULT_CONFIG,
+    show_default=True, help="Pipeline configuration (TOML).",
+)
+jobs_option = click.option("--jobs", "-j", type=click.IntRange(min=-1), default=1, show_default=True,
+                           help="Files processed in parallel (joblib); -1 = one per core.")
+backend_option = click.option("--backend", type=click.Choice(["loky", "dask"]), default="loky",
+                              show_default=True, help="joblib backend; dask needs --scheduler.")
+scheduler_option = click.option("--scheduler", default=None, help="Dask scheduler address (with --backend dask).")
+
+
+def parallel_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    return jobs_option(backend_option(scheduler_option(f)))
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """Result of one file's job: ok, or the one-line message of what went wrong."""
+
+    source: str
+    output: str | None
+    error: str | None = None
+    warnings: tuple[str, ...] = ()
+
+
+def plan_outputs(inputs: Sequence[Path], output: Path, suffix: str, patterns: Sequence[str]) -> list[tuple[Path, Path]]:
+    """Pair each input file with its output path.
+
+    One input file and an output ending in ``suffix`` -> that file. Otherwise (a folder, several files)
+    ``output`` is a folder and each input ``x`` gives ``output/<trial id of x><suffix>``.
+    """
+    from pipeline.io.artifacts import trial_id
+
+    files: list[Path] = []
+    for p in inputs:
+        if p.is_dir():
+            found = sorted({f for pat in patterns for f in p.glob(pat) if f.is_file()})
+            files.extend(found)
+        else:
+            files.append(p)
+    if len(inputs) == 1 and not inputs[0].is_dir() and output.name.endswith(suffix):
+        return [(files[0], output)]
+    pairs = []
+    for f in files:
+        try:
+            tid = trial_id(f)
+        except WalklibError:
+            tid = f.name  # reported by the job itself
+        pairs.append((f, output / f"{tid}{suffix}"))
+    return pairs
+
+
+def _run_one(job: Callable[[Path, Path], Sequence[str] | None], src: Path, dst: Path) -> Outcome:
+    try:
+        warnings = job(src, dst) or ()
+        return Outcome(str(src), str(dst), None, tuple(warnings))
+    except WalklibError as exc:
+        return Outcome(str(src), None, str(exc))
+    except Exception as exc:  # noqa: BLE001 - a bug must not lose the other files' work
+        tb = traceback.extract_tb(exc.__traceback__)[-1]
+        return Outcome(str(src), None, f"{src}: internal error {type(exc).__name__}: {exc} "
+                                        f"(at {Path(tb.filename).name}:{tb.lineno}; please report)")
+
+
+def run_many(
+    job: Callable[[Path, Path], Sequence[str] | None],
+    pairs: Sequence[tuple[Path, Path]],
+    *,
+    jobs: int = 1,
+    backend: str = "loky",
+    scheduler: str | None = None,
+    desc: str = "files",
+) -> list[Outcome]:
+    """Run ``job(src, dst)`` over every pair, in parallel when asked; never stops at a bad file."""
+    if backend == "dask" and not scheduler:
+        raise click.UsageError("--backend dask needs --scheduler ADDRESS")
+    if len(pairs) <= 1 or (jobs == 1 and backend == "loky"):
+        return [_run_one(job, s, d) for s, d in progress(pairs, desc=desc)]
+    import joblib
+
+    if backend == "dask":
+        from dask.distributed import Client  # optional dependency
+
+        with Client(scheduler), joblib.parallel_config(backend="dask"):
+            return list(joblib.Parallel()(joblib.delayed(_run_one)(job, s, d) for s, d in pairs))
+    par = joblib.Parallel(n_jobs=jobs, return_as="generator")
+    results = par(joblib.delayed(_run_one)(job, s, d) for s, d in pairs)
+    return list(progress(results, desc=desc, total=len(pairs)))
+
+
+def progress(it: Any, *, desc: str, total: int | None = None) -> Any:
+    """A tqdm progress bar on an interactive terminal; the plain iterable in CI logs and pipes."""
+    if not sys.stderr.isatty():
+        return it
+    from tqdm import tqdm
+
+    return tqdm(it, desc=desc, total=total, leave=False, file=sys.stderr)
+
+
+def report(outcomes: Sequence[Outcome], *, stage: str) -> None:
+    """Print one line per failure and warning, a summary when there were several files; exit 1 on failure."""
+    failed = [o for o in outcomes if o.error]
+    for o in outcomes:
+        for w in o.warnings:
+            click.echo(f"warning: {w}", err=True)
+    for o in failed:
+        click.echo(f"error: {o.error}", err=True)
+    if len(outcomes) > 1 or failed:
+        ok = len(outcomes) - len(failed)
+        click.echo(f"{stage}: {ok} ok, {len(failed)} failed", err=True)
+    if not outcomes:
+        click.echo(f"{stage}: no input files found", err=True)
+        sys.exit(1)
+    if failed:
+        sys.exit(1)
+
+
+def run_stage_command(
+    job: Callable[[Path, Path], Sequence[str] | None],
+    inputs: Sequence[Path],
+    output: Path,
+    *,
+    suffix: str,
+    patterns: Sequence[str],
+    stage: str,
+    jobs: int = 1,
+    backend: str = "loky",
+    scheduler: str | None = None,
+) -> None:
+    """The whole life of a per-file stage command: plan, run (parallel), report, exit code."""
+    pairs = plan_outputs(inputs, output, suffix, patterns)
+    outcomes = run_many(job, pairs, jobs=jobs, backend=backend, scheduler=scheduler, desc=stage)
+    report(outcomes, stage=stage)

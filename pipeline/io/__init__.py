@@ -1,0 +1,1 @@
+"""Readers of capture formats and the atomic, provenance-carrying artefact writers."""
