@@ -1,0 +1,52 @@
+"""``walklib library``: build the walking-sample library from verified samples, or check one."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from pipeline.commands._common import config_option
+
+
+@click.command(name="library")
+@click.argument("verified", required=False, type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
+              help="The library path (a symlink to the current version), e.g. processed/library.")
+@click.option("--samples", "samples_dir", type=click.Path(exists=True, file_okay=False, path_type=Path),
+              default=None, help="Where the sample Parquet files are (default: as recorded in each verify JSON).")
+@click.option("--check", "check_dir", type=click.Path(path_type=Path), default=None,
+              help="Check an existing library instead of building one (exit 1 on any problem).")
+@config_option
+def command(verified: Path | None, output: Path | None, samples_dir: Path | None, check_dir: Path | None,
+            config_path: Path) -> None:
+    """Build the library from the verify JSONs in VERIFIED (written as a new version, swapped in atomically).
+
+    Only samples that passed verification go in; the others are listed in rejected.parquet with reasons.
+    """
+    from pipeline import library
+    from pipeline.config import load_section, section_sha256
+    from pipeline.errors import WalklibError
+
+    try:
+        if check_dir is not None:
+            problems = library.check_library(check_dir)
+            for p in problems:
+                click.echo(f"error: {p}", err=True)
+            if problems:
+                raise SystemExit(1)
+            folder = library.resolve_library(check_dir)
+            n = len(library.read_index(folder))
+            click.echo(f"library {folder.name}: {n} samples, ok")
+            return
+        if verified is None or output is None:
+            raise click.UsageError("give VERIFIED and -o OUTPUT (or --check DIR)")
+        cfg = load_section(config_path, "library", library.LibraryConfig)
+        entries = library.collect_entries(verified, samples_dir=samples_dir)
+        result = library.build_library(entries, output, cfg=cfg, config_sha256=section_sha256(config_path, "library"))
+    except WalklibError as exc:
+        raise click.ClickException(str(exc)) from None
+    for sid, why in result.rejected:
+        click.echo(f"rejected {sid}: {why}", err=True)
+    state = "unchanged" if result.reused else "new"
+    click.echo(f"library {result.version} ({state}): {len(result.accepted)} samples, {len(result.rejected)} rejected")

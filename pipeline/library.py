@@ -1,0 +1,624 @@
+"""The walking-sample library (PAPER.md 5.1, DESIGN.md 5): write it, check it, query it.
+
+Layout on disk (``walklib library processed/verified -o processed/library``)::
+
+    processed/library            -> library.versions/<version>   (a relative symlink, swapped atomically)
+    processed/library.versions/<version>/index.parquet     one row per sample (INDEX_COLUMNS)
+                                         samples.parquet   sample_id, time_s, joints, phase, support;
+                                                           sorted by sample_id, one row group per sample
+                                         rejected.parquet  sample_id, source_trial, reason
+                                         manifest.json     sha256 of the three files, counts, robot
+
+A build writes a whole new version directory, then replaces the ``library`` symlink in one
+``os.replace``: a reader sees the old library or the new one, never a half of either. Readers should
+resolve the link once (:func:`resolve_library`, or ``os.path.realpath``) and read every file from that
+resolved directory, so a swap between two reads cannot mix versions; the previous ``keep_versions``
+versions are kept for readers still holding them. ``<version>`` is the first 16 hex digits of the sha256
+of the manifest's file hashes, so identical inputs give identical bytes and the same version name.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline import similarity
+from pipeline.config import param
+from pipeline.errors import InputError, LockedError, WalklibError
+from pipeline.io import artifacts
+
+# --- the public contract: column names and types ------------------------------------------------------
+WALK_PARAMS: tuple[str, ...] = ("step_length_m", "step_height_m", "period_s", "speed_mps", "duty_ratio")
+VERIFY_METRICS: tuple[str, ...] = (
+    "max_tracking_error_deg",
+    "rms_tracking_error_deg",
+    "min_cop_margin_mm",
+    "max_foot_slip_mm",
+    "max_trunk_tilt_deg",
+    "distance_walked_m",
+    "planned_distance_m",
+    "final_position_error_mm",
+)
+INDEX_TYPES: dict[str, pa.DataType] = {
+    "sample_id": pa.string(),
+    "source_trial": pa.string(),
+    "source_sha256": pa.string(),
+    "sample_sha256": pa.string(),
+    "robot_name": pa.string(),
+    **{k: pa.float64() for k in WALK_PARAMS},
+    **{k: pa.float64() for k in similarity.BODY_FEATURES},
+    "fit_family": pa.string(),
+    "fit_r2_min": pa.float64(),
+    "fit_rmse_max_deg": pa.float64(),
+    **{k: pa.float64() for k in VERIFY_METRICS},
+    "min_friction_passed": pa.float64(),
+    "duration_s": pa.float64(),
+    "n_rows": pa.int64(),
+    "data_sha256": pa.string(),
+}
+INDEX_COLUMNS: tuple[str, ...] = tuple(INDEX_TYPES)
+SAMPLE_FIXED: tuple[str, ...] = ("sample_id", "time_s")
+SAMPLE_TRAILING: tuple[str, ...] = ("phase", "support")
+REJECTED_TYPES: dict[str, pa.DataType] = {
+    "sample_id": pa.string(),
+    "source_trial": pa.string(),
+    "reason": pa.string(),
+}
+# sample Parquet columns that are not joints (contract: processed/samples/<t>.parquet)
+_PLAN_COLUMNS = frozenset(
+    ["time_s", "phase", "support", "com_x_m", "com_y_m", "com_z_m", "zmp_x_m", "zmp_y_m"]
+    + [f"sole_{s}_{a}_m" for s in "lr" for a in "xyz"]
+)
+VERSIONS_SUFFIX = ".versions"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class LibraryConfig:
+    """``[library]`` of configs/pipeline.toml: retrieval weights and library upkeep."""
+
+    a1_step_length: float = param(0.25, min=0.0, max=1.0, doc="S_ret weight of step length (PAPER 5.2)")
+    a2_period: float = param(0.25, min=0.0, max=1.0, doc="S_ret weight of the walking period")
+    a3_speed: float = param(0.5, min=0.0, max=1.0, doc="S_ret weight of speed; must exceed a1 and a2")
+    tie_tolerance: float = param(
+        1e-3, min=0.0, max=0.1, doc="S_ret values closer than this are tied -> closest body features wins"
+    )
+    top_k: int = param(10, min=1, doc="rows `walklib query` prints")
+    keep_versions: int = param(2, min=1, max=100, doc="library versions kept on disk (the current one included)")
+
+    @property
+    def weights(self) -> tuple[float, float, float]:
+        return (self.a1_step_length, self.a2_period, self.a3_speed)
+
+    def validate(self) -> None:
+        similarity.check_retrieval_weights(self.weights)
+
+
+# --- one sample -> one index row + its library rows ---------------------------------------------------
+@dataclass(frozen=True)
+class Entry:
+    """One verified sample to consider: its verify JSON and where its sample Parquet is."""
+
+    sample_id: str
+    verified_path: Path
+    verified: Mapping[str, Any]
+    sample_path: Path | None
+
+
+@dataclass
+class BuildResult:
+    """What a build produced: the version directory, accepted and rejected ids."""
+
+    version_dir: Path
+    version: str
+    accepted: list[str] = field(default_factory=list)
+    rejected: list[tuple[str, str]] = field(default_factory=list)
+    reused: bool = False
+
+
+def joint_columns(columns: Sequence[str]) -> list[str]:
+    """The joint columns of a sample Parquet (every column that is not time, phase, support or the plan)."""
+    return [c for c in columns if c not in _PLAN_COLUMNS]
+
+
+def data_sha256(frame: pd.DataFrame) -> str:
+    """sha256 of a sample's library rows, independent of Parquet encoding: column names, then each
+    column's values (float64 little-endian bytes; strings UTF-8, NUL-separated), in column order."""
+    h = hashlib.sha256()
+    for c in frame.columns:
+        h.update(c.encode() + b"\0")
+        v = frame[c].to_numpy()
+        if v.dtype.kind in "fiu":
+            h.update(np.ascontiguousarray(v, dtype="<f8").tobytes())
+        else:
+            h.update("\0".join(map(str, v)).encode())
+        h.update(b"\1")
+    return h.hexdigest()
+
+
+def _fit_quality(fit: Any) -> tuple[str | None, float, float]:
+    """(chosen family, smallest R^2, largest RMSE [deg]) from a sample's ``fit`` metadata.
+
+    Accepts ``{"chosen": fam, "<joint>": {fam: {"r2", "rmse"}, ...}}`` and the same with the joints under
+    ``"joints"``/``"per_joint"``; ``chosen`` may also be per joint (the most common family is reported).
+    """
+    if not isinstance(fit, Mapping):
+        return None, float("nan"), float("nan")
+    chosen = fit.get("chosen")
+    per_joint = fit.get("joints") or fit.get("per_joint") or {
+        k: v for k, v in fit.items() if k != "chosen" and isinstance(v, Mapping)
+    }
+    fams: list[str] = []
+    r2s: list[float] = []
+    rmses: list[float] = []
+    for joint, rec in per_joint.items():
+        if not isinstance(rec, Mapping):
+            continue
+        fam = chosen.get(joint) if isinstance(chosen, Mapping) else chosen
+        fam = fam or rec.get("chosen")
+        stats = rec.get(fam) if fam in rec else rec
+        if fam:
+            fams.append(str(fam))
+        if isinstance(stats, Mapping):
+            if isinstance(stats.get("r2"), (int, float)):
+                r2s.append(float(stats["r2"]))
+            if isinstance(stats.get("rmse"), (int, float)):
+                rmses.append(float(stats["rmse"]))
+    family = chosen if isinstance(chosen, str) else (max(set(fams), key=fams.count) if fams else None)
+    r2 = min(r2s) if r2s else float("nan")
+    rmse = float(np.degrees(max(rmses))) if rmses else float("nan")
+    return family, r2, rmse
+
+
+def index_row(
+    sample_id: str,
+    verified: Mapping[str, Any],
+    sample_meta: Mapping[str, Any],
+    rows: pd.DataFrame,
+    *,
+    sample_sha256: str,
+) -> dict[str, Any]:
+    """The index row of one accepted sample (keys: INDEX_COLUMNS)."""
+    params = sample_meta.get("params") or {}
+    body = sample_meta.get("body") or {}
+    robot = sample_meta.get("robot") or {}
+    family, r2, rmse_deg = _fit_quality(sample_meta.get("fit"))
+    by_f = verified.get("by_friction") or {}
+    passed_f = [float(f) for f, r in by_f.items() if isinstance(r, Mapping) and r.get("passed")]
+    row: dict[str, Any] = {
+        "sample_id": sample_id,
+        "source_trial": str(sample_meta.get("source_trial") or sample_id),
+        "source_sha256": str(sample_meta.get("source_sha256") or ""),
+        "sample_sha256": sample_sha256,
+        "robot_name": str(robot.get("name") or ""),
+    }
+    for k in WALK_PARAMS:
+        row[k] = _float(params.get(k))
+    for k in similarity.BODY_FEATURES:
+        row[k] = _float(body.get(k))
+    row.update(fit_family=family, fit_r2_min=r2, fit_rmse_max_deg=rmse_deg)
+    for k in VERIFY_METRICS:
+        row[k] = _float(verified.get(k))
+    row["min_friction_passed"] = min(passed_f) if passed_f else float("nan")
+    t = rows["time_s"].to_numpy()
+    row["duration_s"] = float(t[-1] - t[0]) if t.size else 0.0
+    row["n_rows"] = int(len(rows))
+    row["data_sha256"] = data_sha256(rows)
+    return row
+
+
+def _float(v: Any) -> float:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else float("nan")
+
+
+def library_rows(sample_id: str, frame: pd.DataFrame, joints: Sequence[str]) -> pd.DataFrame:
+    """A sample's rows as they go into samples.parquet: sample_id, time_s, joints, phase, support."""
+    out = pd.DataFrame({"sample_id": np.full(len(frame), sample_id, dtype=object)})
+    out["time_s"] = frame["time_s"].to_numpy(dtype=np.float64)
+    for j in joints:
+        out[j] = frame[j].to_numpy(dtype=np.float64)
+    for c in SAMPLE_TRAILING:
+        out[c] = frame[c].astype(str).to_numpy(dtype=object)
+    return out
+
+
+def samples_schema(joints: Sequence[str], meta: Mapping[str, Any]) -> pa.Schema:
+    fields = [pa.field("sample_id", pa.string()), pa.field("time_s", pa.float64())]
+    fields += [pa.field(j, pa.float64()) for j in joints]
+    fields += [pa.field(c, pa.string()) for c in SAMPLE_TRAILING]
+    return pa.schema(fields, metadata={artifacts.META_KEY: artifacts.dumps(meta).encode()})
+
+
+# --- reading the verify outputs -----------------------------------------------------------------------
+def collect_entries(verified_dir: Path, *, samples_dir: Path | None = None) -> list[Entry]:
+    """The verify JSONs of a folder (``*.json``), sorted by sample id, with their sample Parquet paths.
+
+    The sample path is ``samples_dir/<file>`` when given, else the JSON's ``sample.file`` relative to the
+    JSON's folder (verify records it relative, e.g. ``../samples/<t>.parquet``). An unreadable JSON is
+    kept as an entry with an empty record, so it is listed among the rejected, not silently dropped.
+    """
+    if not verified_dir.is_dir():
+        raise InputError(verified_dir, "not a folder of verified samples (expected processed/verified/)")
+    entries = []
+    for p in sorted(verified_dir.glob("*.json")):
+        sid = artifacts.trial_id(p)
+        try:
+            rec = artifacts.read_json(p)
+            if not isinstance(rec, dict):
+                raise InputError(p, "expected a JSON object")
+        except InputError as exc:
+            entries.append(Entry(sid, p, {"_error": str(exc)}, None))
+            continue
+        sample = rec.get("sample") or {}
+        name = sample.get("file") if isinstance(sample, Mapping) else None
+        if not name:
+            path = None
+        elif samples_dir is not None:
+            path = samples_dir / Path(name).name
+        else:
+            path = p.parent / name
+        entries.append(Entry(sid, p, rec, path))
+    return sorted(entries, key=lambda e: e.sample_id)
+
+
+def _rejection(e: Entry, sha: str | None) -> str | None:
+    """Why an entry cannot go in the library (None = it can), from its verify record and file hash."""
+    v = e.verified
+    if "_error" in v:
+        return f"verify record unreadable: {v['_error']}"
+    if not v.get("passed"):
+        return f"failed verification: {v.get('reason') or 'no reason recorded'}"
+    if e.sample_path is None:
+        return "verify record names no sample file"
+    if sha is None:
+        return f"sample file {e.sample_path.name} not found"
+    want = (v.get("sample") or {}).get("sha256")
+    if want and want != sha:
+        return f"sample file {e.sample_path.name} changed since it was verified (sha256 differs)"
+    return None
+
+
+# --- building a version and swapping it in ------------------------------------------------------------
+@contextlib.contextmanager
+def _lock(versions: Path) -> Iterator[None]:
+    versions.mkdir(parents=True, exist_ok=True)
+    fh = open(versions / ".lock", "w")  # noqa: SIM115 - held for the with block
+    try:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise LockedError(f"{versions}: another walklib library build holds the lock") from None
+        yield
+    finally:
+        fh.close()
+
+
+def versions_dir(output: Path) -> Path:
+    """Where the versions of the library at ``output`` live: a sibling ``<name>.versions``."""
+    return output.parent / (output.name + VERSIONS_SUFFIX)
+
+
+def resolve_library(path: str | Path) -> Path:
+    """The concrete version directory of a library path (follows the symlink once)."""
+    p = Path(path)
+    real = Path(os.path.realpath(p))
+    if not (real / "index.parquet").is_file():
+        raise InputError(p, "not a walklib library (no index.parquet)")
+    return real
+
+
+def build_library(
+    entries: Iterable[Entry],
+    output: Path,
+    *,
+    cfg: LibraryConfig,
+    config_sha256: str | None,
+) -> BuildResult:
+    """Write a new library version from ``entries`` and swap ``output`` onto it atomically.
+
+    Samples that passed verification (at every friction verify tried) and whose files still match their
+    recorded sha256 go in, in sample-id order, one row group each, streamed so only one sample is in
+    memory at a time; the others go to rejected.parquet with the reason. Every sample must have the same
+    joint columns (one robot per library).
+
+    Raises:
+        InputError: ``output`` exists and is neither a library symlink nor an empty folder.
+        LockedError: another build of the same library is running.
+    """
+    output = Path(os.path.abspath(output))
+    if output.exists() and not output.is_symlink():
+        if output.is_dir() and not any(output.iterdir()):
+            output.rmdir()
+        else:
+            raise InputError(output, "exists and is not a walklib library link; move it away first")
+    versions = versions_dir(output)
+    with _lock(versions):
+        tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=versions))
+        try:
+            result = _write_version(entries, tmp, cfg=cfg, config_sha256=config_sha256)
+            final = versions / result.version
+            if final.is_dir():
+                shutil.rmtree(tmp)
+                # identical bytes already on disk: refresh mtimes so make sees an up-to-date target
+                for f in final.iterdir():
+                    os.utime(f)
+                result.reused = True
+            else:
+                os.replace(tmp, final)
+            result.version_dir = final
+            _swap_link(output, Path(versions.name) / result.version)
+            _prune(versions, keep=cfg.keep_versions, current=result.version)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    return result
+
+
+def _swap_link(output: Path, target: Path) -> None:
+    """Point symlink ``output`` at ``target`` (relative) in one atomic rename."""
+    tmp_link = output.parent / f".{output.name}.link-{os.getpid()}"
+    with contextlib.suppress(FileNotFoundError):
+        tmp_link.unlink()
+    os.symlink(target, tmp_link)
+    os.replace(tmp_link, output)
+    artifacts._fsync_dir(output.parent)  # noqa: SLF001 - same durability as every artefact
+
+
+def _prune(versions: Path, *, keep: int, current: str) -> None:
+    dirs = [d for d in versions.iterdir() if d.is_dir() and not d.name.startswith(".")]
+    old = sorted((d for d in dirs if d.name != current), key=lambda d: d.stat().st_mtime, reverse=True)
+    for d in old[keep - 1:]:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def _write_version(
+    entries: Iterable[Entry],
+    folder: Path,
+    *,
+    cfg: LibraryConfig,
+    config_sha256: str | None,
+) -> BuildResult:
+    index_rows: list[dict[str, Any]] = []
+    rejected: list[tuple[str, str, str]] = []
+    writer: pq.ParquetWriter | None = None
+    joints: list[str] | None = None
+    robot: dict[str, Any] | None = None
+    inputs: dict[str, dict[str, str]] = {}
+    samples_tmp = folder / "samples.parquet"
+    try:
+        for e in entries:
+            sha = None
+            if e.sample_path is not None and e.sample_path.is_file():
+                sha = artifacts.sha256_file(e.sample_path)
+            why = _rejection(e, sha)
+            source = str((e.verified.get("source_trial") if isinstance(e.verified, Mapping) else None) or e.sample_id)
+            if why is None:
+                assert e.sample_path is not None and sha is not None
+                try:
+                    frame, meta = artifacts.read_parquet(e.sample_path)
+                    source = str(meta.get("source_trial") or source)
+                    js = joint_columns(list(frame.columns))
+                    missing = [c for c in ("time_s", *SAMPLE_TRAILING) if c not in frame.columns]
+                    if missing:
+                        raise InputError(e.sample_path, f"missing column(s) {', '.join(missing)}")
+                    if joints is None:
+                        joints = js
+                        robot = dict(meta.get("robot") or {})
+                    elif js != joints:
+                        raise InputError(e.sample_path, "joint columns differ from the library's (another robot?)")
+                    rows = library_rows(e.sample_id, frame, js)
+                except InputError as exc:
+                    rejected.append((e.sample_id, source, f"sample unreadable: {exc}"))
+                    continue
+                row = index_row(e.sample_id, e.verified, meta, rows, sample_sha256=sha)
+                if writer is None:
+                    schema = samples_schema(js, {"format_version": FORMAT_VERSION, "joints": js, "robot": robot})
+                    writer = pq.ParquetWriter(samples_tmp, schema, compression="zstd")
+                writer.write_table(pa.Table.from_pandas(rows, schema=writer.schema, preserve_index=False),
+                                   row_group_size=max(len(rows), 1))
+                index_rows.append(row)
+                inputs[e.sample_id] = {"verified_sha256": artifacts.sha256_file(e.verified_path), "sample_sha256": sha}
+            else:
+                rejected.append((e.sample_id, source, why))
+    finally:
+        if writer is not None:
+            writer.close()
+    if writer is None:  # nothing accepted: an empty samples table still has the fixed columns
+        joints = []
+        pq.write_table(pa.Table.from_pylist([], schema=samples_schema([], {"format_version": FORMAT_VERSION,
+                                                                            "joints": [], "robot": {}})),
+                       samples_tmp, compression="zstd")
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "joints": joints,
+        "robot": robot or {},
+        "n_samples": len(index_rows),
+        "n_rejected": len(rejected),
+        "provenance": {
+            "stage": "library",
+            "code_version": artifacts.code_version(),
+            "config_sha256": config_sha256,
+            "inputs": inputs,
+        },
+    }
+    index = pa.Table.from_pylist(index_rows, schema=pa.schema(list(INDEX_TYPES.items())))
+    index = index.replace_schema_metadata({artifacts.META_KEY: artifacts.dumps(meta).encode()})
+    pq.write_table(index, folder / "index.parquet", compression="zstd")
+    rej = pa.Table.from_pylist(
+        [dict(zip(REJECTED_TYPES, r, strict=True)) for r in rejected], schema=pa.schema(list(REJECTED_TYPES.items()))
+    )
+    pq.write_table(rej, folder / "rejected.parquet", compression="zstd")
+    files = {n: artifacts.sha256_file(folder / n) for n in ("index.parquet", "samples.parquet", "rejected.parquet")}
+    version = hashlib.sha256(json.dumps(files, sort_keys=True).encode()).hexdigest()[:16]
+    manifest = {
+        "format_version": FORMAT_VERSION,
+        "version": version,
+        "files": files,
+        "n_samples": len(index_rows),
+        "n_rejected": len(rejected),
+        "robot": robot or {},
+    }
+    (folder / "manifest.json").write_text(artifacts.dumps(manifest))
+    for f in folder.iterdir():
+        with open(f, "rb") as fh:
+            os.fsync(fh.fileno())
+    artifacts._fsync_dir(folder)  # noqa: SLF001
+    return BuildResult(folder, version, [r["sample_id"] for r in index_rows], [(r[0], r[2]) for r in rejected])
+
+
+# --- checking -----------------------------------------------------------------------------------------
+def check_library(path: str | Path) -> list[str]:
+    """Every problem found in a library (empty = sound): manifest hashes, schemas, sorted unique ids,
+    one row group per sample, every index row has its rows (count and data sha256) and no others."""
+    try:
+        folder = resolve_library(path)
+    except WalklibError as exc:
+        return [str(exc)]
+    problems: list[str] = []
+    try:
+        manifest = json.loads((folder / "manifest.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        return [f"manifest.json unreadable: {exc}"]
+    for name, want in (manifest.get("files") or {}).items():
+        f = folder / name
+        if not f.is_file():
+            problems.append(f"{name}: missing")
+        elif artifacts.sha256_file(f) != want:
+            problems.append(f"{name}: sha256 differs from manifest.json (file changed or corrupted)")
+    try:
+        index = pq.read_table(folder / "index.parquet")
+        pf = pq.ParquetFile(folder / "samples.parquet")
+        rejected = pq.read_table(folder / "rejected.parquet")
+    except (pa.ArrowException, OSError) as exc:
+        return [*problems, f"unreadable Parquet: {exc}"]
+    n_hash_problems = len(problems)
+    for name, table, types in (("index.parquet", index, INDEX_TYPES), ("rejected.parquet", rejected, REJECTED_TYPES)):
+        for col, typ in types.items():
+            if col not in table.schema.names:
+                problems.append(f"{name}: column {col} missing")
+            elif table.schema.field(col).type != typ:
+                problems.append(f"{name}: column {col} is {table.schema.field(col).type}, expected {typ}")
+    sschema = pf.schema_arrow
+    names = sschema.names
+    if names[:2] != list(SAMPLE_FIXED) or names[-2:] != list(SAMPLE_TRAILING):
+        problems.append(f"samples.parquet: columns must be sample_id, time_s, <joints>, phase, support; found {names}")
+    if len(problems) > n_hash_problems:  # wrong schema: the row checks below would only add noise
+        return problems
+    ids = index.column("sample_id").to_pylist()
+    if ids != sorted(ids) or len(set(ids)) != len(ids):
+        problems.append("index.parquet: sample_id not sorted and unique")
+    expect = {r["sample_id"]: r for r in index.select(["sample_id", "n_rows", "data_sha256"]).to_pylist()}
+    seen: list[str] = []
+    for g in range(pf.num_row_groups):
+        try:
+            rg = pf.read_row_group(g).to_pandas()
+        except (pa.ArrowException, OSError) as exc:
+            problems.append(f"samples.parquet: row group {g} unreadable: {exc}")
+            continue
+        gid = rg["sample_id"].unique()
+        if len(gid) != 1:
+            problems.append(f"samples.parquet: row group {g} holds {len(gid)} sample ids")
+            continue
+        sid = str(gid[0])
+        seen.append(sid)
+        rec = expect.get(sid)
+        if rec is None:
+            problems.append(f"samples.parquet: sample {sid} has no index row")
+            continue
+        if len(rg) != rec["n_rows"]:
+            problems.append(f"sample {sid}: {len(rg)} rows, index says {rec['n_rows']}")
+        if data_sha256(rg) != rec["data_sha256"]:
+            problems.append(f"sample {sid}: rows differ from the index's data_sha256")
+        t = rg["time_s"].to_numpy()
+        if t.size > 1 and not np.all(np.diff(t) > 0):
+            problems.append(f"sample {sid}: time_s not increasing")
+    if seen != sorted(seen) or len(set(seen)) != len(seen):
+        problems.append("samples.parquet: row groups not sorted by sample_id (or an id repeats)")
+    for sid in sorted(set(expect) - set(seen)):
+        problems.append(f"index row {sid} has no rows in samples.parquet")
+    return problems
+
+
+# --- reading and querying -----------------------------------------------------------------------------
+def read_index(path: str | Path) -> pd.DataFrame:
+    """The index table of a library (a folder or the library symlink)."""
+    return pq.read_table(resolve_library(path) / "index.parquet").to_pandas()
+
+
+def read_sample(path: str | Path, sample_id: str) -> pd.DataFrame:
+    """One sample's rows from samples.parquet (reads only its row group)."""
+    folder = resolve_library(path)
+    pf = pq.ParquetFile(folder / "samples.parquet")
+    ids = pq.read_table(folder / "index.parquet", columns=["sample_id"]).column("sample_id").to_pylist()
+    if sample_id not in ids:
+        raise InputError(folder, f"no sample {sample_id!r} in the library")
+    return pf.read_row_group(ids.index(sample_id)).to_pandas()
+
+
+@dataclass(frozen=True)
+class Target:
+    """A walk to retrieve samples for: step length [m], period [s], speed [m/s], optional body features [m]."""
+
+    step_length_m: float
+    period_s: float
+    speed_mps: float
+    body: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for k in ("step_length_m", "period_s", "speed_mps"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"target {k} must be a positive number, found {v!r}")
+        unknown = set(self.body) - set(similarity.BODY_FEATURES)
+        if unknown:
+            raise ValueError(f"unknown body feature(s) {sorted(unknown)}; known: {similarity.BODY_FEATURES}")
+
+
+def query(
+    index: pd.DataFrame,
+    target: Target,
+    *,
+    weights: Sequence[float],
+    tie_tolerance: float = 1e-3,
+    top_k: int | None = None,
+) -> pd.DataFrame:
+    """Rank library samples by S_ret to ``target`` (PAPER.md 5.2), ties broken by closest body features.
+
+    Args:
+        index: the library index (:func:`read_index`), N rows.
+        target: the walk to match.
+        weights: (a1, a2, a3) of S_ret (a3 > a1, a2; sum 1).
+        tie_tolerance: S_ret values within this of a group's best are tied.
+        top_k: how many rows to return (None = all).
+
+    Returns:
+        The ranked index rows (best first) with added columns ``rank`` (1 = best), ``s_ret`` and
+        ``body_distance`` (dimensionless; 0 when the target has no body features).
+    """
+    score = similarity.s_ret(
+        index["step_length_m"].to_numpy(), index["period_s"].to_numpy(), index["speed_mps"].to_numpy(),
+        target_step_length_m=target.step_length_m, target_period_s=target.period_s,
+        target_speed_mps=target.speed_mps, weights=weights,
+    )
+    feats = {k: index[k].to_numpy() for k in similarity.BODY_FEATURES if k in index.columns}
+    dist = similarity.body_distance(feats, dict(target.body)) if len(index) else np.zeros(0)
+    order = similarity.rank_with_ties(score, dist, tie_tolerance=tie_tolerance, top_k=top_k)
+    out = index.iloc[order].reset_index(drop=True).copy()
+    out.insert(0, "rank", np.arange(1, len(out) + 1))
+    out.insert(1, "s_ret", score[order])
+    out.insert(2, "body_distance", dist[order])
+    return out
