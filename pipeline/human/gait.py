@@ -1,0 +1,346 @@
+"""Gait events, contact, walking parameters per step and per trial (PAPER.md 5.1, docs/contracts.md).
+
+Events (heel strike = landing, toe off = lift-off) by two methods:
+
+- ``foot_height``: the paper's rule (6), ``|z_f - z0_f| <= delta1`` = foot on the ground, with the
+  absolute value the printed text drops. It is applied to both shoe markers: the foot is on the ground
+  while the heel *or* the toe marker is within delta1 of its own ground height ``z0_f`` (the standing
+  height, or the trial's low percentile when the trial does not start standing), so the landing is the
+  heel's arrival and the lift-off the toe's departure. Two successive ground contacts are separate steps
+  only when the foot moved more than delta2 forward between them (the text's rule; the printed
+  ``x(ti) - x(ti-1) <= delta2`` contradicts it). Crossing times are interpolated between frames.
+- ``zeni``: Zeni et al. 2008: heel strike at each maximum of the heel's forward distance from the pelvis,
+  toe off at each minimum of the toe's; forward = the pelvis's heading on the floor.
+
+Parameters (contracts): per swing of a foot, its ``step_length_m`` (forward travel between the stances
+before and after), ``step_height_m`` (the sole's highest clearance above its stance height),
+``stride_time_s`` (lift-off to the same foot's next lift-off), ``speed_mps = step_length / stride_time``,
+single and double support over that gait cycle and the duty ratio tS/tD.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import find_peaks
+
+from pipeline.config import param
+from pipeline.human.body import Array, nan_median
+
+EVENT_METHODS = ("foot_height", "zeni")
+KINDS = ("heel_strike", "toe_off")
+
+
+@dataclass(frozen=True)
+class GaitConfig:
+    """Gait-event detection and walking parameters (``[kinematics.gait]``)."""
+
+    event_method: str = param("foot_height", choices=EVENT_METHODS,
+                              doc="foot_height (the paper's eq. 6) or zeni (Zeni et al. 2008)")
+    delta1_m: float = param(0.02, unit="m", min=0.001, max=0.2,
+                            doc="eq. (6): a shoe marker within this height of its ground height is on the ground")
+    delta2_m: float = param(0.05, unit="m", min=0.0, max=2.0,
+                            doc="two ground contacts are separate steps when the foot moved more than this forward")
+    ground_percentile: float = param(5.0, min=0.0, max=50.0,
+                                     doc="ground height of a shoe marker when the trial has no standing start [%]")
+    min_contact_s: float = param(0.08, unit="s", min=0.0, max=2.0, doc="shorter ground contacts are ignored")
+    min_swing_s: float = param(0.1, unit="s", min=0.0, max=5.0, doc="shorter swings are ignored (zeni)")
+    zeni_prominence_m: float = param(0.05, unit="m", min=0.0, max=1.0,
+                                     doc="zeni: an extremum must stand out this much from its neighbours")
+    standing_speed_mps: float = param(0.03, unit="m/s", min=0.0, max=0.5,
+                                      doc="the pelvis and both feet slower than this = standing")
+    min_standing_s: float = param(0.3, unit="s", min=0.0, max=10.0, doc="shortest standing calibration")
+    min_steps: int = param(2, min=1, max=100, doc="fewer complete steps (swings) per side -> parameters not trusted")
+
+
+@dataclass(frozen=True)
+class Event:
+    """A gait event: side ``l``/``r``, kind ``heel_strike``/``toe_off``, time [s]."""
+
+    side: str
+    kind: str
+    time_s: float
+
+    def as_dict(self) -> dict[str, object]:
+        return {"side": self.side, "kind": self.kind, "time_s": self.time_s}
+
+
+def smooth_speed(pos: Array, rate_hz: float, window_s: float = 0.1) -> Array:
+    """Speed ``(N,)`` [m/s] of a trajectory ``(N, 3)``, central differences over ``window_s``."""
+    k = max(1, int(round(window_s * rate_hz / 2)))
+    v = np.full(len(pos), np.nan)
+    if len(pos) > 2 * k:
+        v[k:-k] = np.linalg.norm(pos[2 * k:] - pos[:-2 * k], axis=1) * rate_hz / (2 * k)
+        v[:k], v[-k:] = v[k], v[-k - 1]
+    return v
+
+
+def standing_start(points: Sequence[Array], rate_hz: float, cfg: GaitConfig) -> Array:
+    """``(N,)`` bool: the frames of the standing start (all points slower than the limit), or all False."""
+    n = len(points[0])
+    still = np.ones(n, bool)
+    for p in points:
+        sp = smooth_speed(p, rate_hz)
+        still &= np.nan_to_num(sp, nan=np.inf) < cfg.standing_speed_mps
+    out = np.zeros(n, bool)
+    end = int(np.argmin(still)) if not still.all() else n
+    if end / rate_hz >= cfg.min_standing_s:
+        # keep clear of the first motion: the last 0.1 s before it may already lean into the step
+        out[: max(1, end - int(0.1 * rate_hz))] = True
+    return out
+
+
+def _runs(mask: Array) -> list[tuple[int, int]]:
+    """Runs of True as ``(start, stop)`` frame indices (stop exclusive)."""
+    m = np.concatenate([[False], mask.astype(bool), [False]])
+    d = np.diff(m.astype(int))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
+
+
+def _crossing(t: Array, f: Array, i0: int, i1: int) -> float:
+    """Time where ``f`` (band-excess: <= 0 inside) crosses 0 between frames ``i0`` and ``i1``."""
+    if i0 < 0 or i1 >= len(f) or not (np.isfinite(f[i0]) and np.isfinite(f[i1])) or f[i0] == f[i1]:
+        return float(t[max(0, min(i1, len(t) - 1))])
+    a = f[i0] / (f[i0] - f[i1])
+    return float(t[i0] + np.clip(a, 0.0, 1.0) * (t[i1] - t[i0]))
+
+
+def ground_height(z: Array, standing: Array | None, percentile: float) -> float:
+    """A shoe marker's height when on the ground [m]: standing median, else a low percentile."""
+    if standing is not None and np.any(standing) and np.isfinite(z[standing]).any():
+        return float(np.nanmedian(z[standing]))
+    return float(np.nanpercentile(z, percentile))
+
+
+def events_foot_height(
+    t: Array,
+    heel: Array | None,
+    toe: Array | None,
+    side: str,
+    cfg: GaitConfig,
+    *,
+    standing: Array | None = None,
+) -> tuple[list[Event], Array]:
+    """Heel strikes and toe offs of one foot by the paper's rule (6); also the contact mask ``(N,)``.
+
+    Args:
+        t: ``(N,)`` times [s]; heel, toe: ``(N, 3)`` shoe marker trajectories [m] (either may be None).
+    """
+    markers = [m for m in (heel, toe) if m is not None]
+    if not markers:
+        raise ValueError("needs a heel or a toe marker")
+    excess = []
+    for m in markers:
+        z0 = ground_height(m[:, 2], standing, cfg.ground_percentile)
+        excess.append(np.abs(m[:, 2] - z0) - cfg.delta1_m)
+    heel_ex = excess[0] if heel is not None else None
+    toe_ex = excess[-1] if toe is not None else None
+    ex_all = np.fmin.reduce(excess) if len(excess) > 1 else excess[0]
+    contact = np.nan_to_num(ex_all, nan=np.inf) <= 0
+    rate = 1.0 / float(np.median(np.diff(t)))
+    fx = markers[0][:, 0]
+    runs = [r for r in _runs(contact) if (r[1] - r[0]) / rate >= cfg.min_contact_s or r[0] == 0 or r[1] == len(t)]
+    # merge contacts the foot did not travel between (a dip of the marker, not a step): delta2
+    merged: list[list[int]] = []
+    for r in runs:
+        if merged:
+            before = np.nanmedian(fx[merged[-1][0]:merged[-1][1]])
+            after = np.nanmedian(fx[r[0]:r[1]])
+            if not abs(after - before) > cfg.delta2_m:
+                merged[-1][1] = r[1]
+                continue
+        merged.append([r[0], r[1]])
+    contact = np.zeros(len(t), bool)
+    events: list[Event] = []
+    for a, b in merged:
+        contact[a:b] = True
+        if a > 0:
+            f = heel_ex if heel_ex is not None else ex_all
+            events.append(Event(side, "heel_strike", _crossing(t, f if f[a] <= 0 else ex_all, a - 1, a)))
+        if b < len(t):
+            f = toe_ex if toe_ex is not None else ex_all
+            events.append(Event(side, "toe_off", _crossing(t, f if f[b - 1] <= 0 else ex_all, b - 1, b)))
+    return events, contact
+
+
+def _refine_peak(t: Array, f: Array, i: int) -> float:
+    """Sub-frame time of a discrete extremum by a parabola through its neighbours."""
+    if 0 < i < len(f) - 1 and np.isfinite(f[i - 1:i + 2]).all():
+        den = f[i - 1] - 2 * f[i] + f[i + 1]
+        if den != 0:
+            d = 0.5 * (f[i - 1] - f[i + 1]) / den
+            return float(t[i] + np.clip(d, -1, 1) * (t[1] - t[0]))
+    return float(t[i])
+
+
+def events_zeni(
+    t: Array,
+    heel: Array,
+    toe: Array,
+    pelvis_origin: Array,
+    heading: Array,
+    side: str,
+    cfg: GaitConfig,
+) -> list[Event]:
+    """Heel strikes and toe offs of one foot by Zeni et al. 2008 (coordinate-based).
+
+    Args:
+        heel, toe, pelvis_origin: ``(N, 3)`` [m]; heading: ``(N, 2)`` the pelvis's forward direction on
+            the floor (unit).
+    """
+    rate = 1.0 / float(np.median(np.diff(t)))
+    dist = max(1, int(round(2 * cfg.min_swing_s * rate)))
+    out: list[Event] = []
+    for kind, m, sign in (("heel_strike", heel, 1.0), ("toe_off", toe, -1.0)):
+        rel = np.einsum("ni,ni->n", (m - pelvis_origin)[:, :2], heading)
+        f = np.where(np.isfinite(rel), rel, np.nan)
+        fi = np.interp(np.arange(len(f)), np.flatnonzero(np.isfinite(f)), f[np.isfinite(f)]) \
+            if np.isfinite(f).sum() > 2 else np.zeros_like(f)
+        peaks, _ = find_peaks(sign * fi, distance=dist, prominence=cfg.zeni_prominence_m)
+        out += [Event(side, kind, _refine_peak(t, sign * fi, int(i))) for i in peaks]
+    return sorted(out, key=lambda e: e.time_s)
+
+
+def contact_from_events(t: Array, events: Sequence[Event], side: str) -> Array:
+    """``(N,)`` bool: on the ground from each heel strike to the next toe off (and before the first
+    toe off when the trial starts in stance)."""
+    ev = sorted((e for e in events if e.side == side), key=lambda e: e.time_s)
+    contact = np.zeros(len(t), bool)
+    for a, b in contact_intervals(ev, float(t[0]), float(t[-1])):
+        contact |= (t >= a) & (t < b)
+    return contact
+
+
+def contact_intervals(events: Sequence[Event], t0: float, t1: float) -> list[tuple[float, float]]:
+    """Ground-contact intervals [s] of one foot from its sorted events within ``[t0, t1]``."""
+    out: list[tuple[float, float]] = []
+    start: float | None = None
+    first = True
+    for e in events:
+        if e.kind == "heel_strike":
+            start = e.time_s
+        elif e.kind == "toe_off":
+            if start is not None:
+                out.append((start, e.time_s))
+            elif first:
+                out.append((t0, e.time_s))
+            start = None
+        first = False
+    if start is not None:
+        out.append((start, t1))
+    if not events:
+        out.append((t0, t1))
+    return out
+
+
+def _measure(intervals: Sequence[tuple[float, float]], a: float, b: float) -> float:
+    return float(sum(max(0.0, min(y, b) - max(x, a)) for x, y in intervals))
+
+
+def _intersect(i1: Sequence[tuple[float, float]], i2: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:
+    out = []
+    for a, b in i1:
+        for c, d in i2:
+            lo, hi = max(a, c), min(b, d)
+            if hi > lo:
+                out.append((lo, hi))
+    return out
+
+
+@dataclass(frozen=True)
+class Step:
+    """One swing of one foot and its gait cycle's parameters (lengths [m], times [s])."""
+
+    side: str
+    start_s: float
+    end_s: float
+    step_length_m: float
+    step_height_m: float
+    stride_time_s: float
+    speed_mps: float
+    single_support_s: float
+    double_support_s: float
+    duty_ratio: float
+
+    def as_dict(self) -> dict[str, object]:
+        return dict(self.__dict__)
+
+
+def walking_steps(
+    t: Array,
+    events: Sequence[Event],
+    sole: Mapping[str, Array],
+    heading: Array | None = None,
+) -> list[Step]:
+    """Per-swing parameters of both feet.
+
+    Args:
+        t: ``(N,)`` [s]; events: both feet's events; sole: ``l``/``r`` -> ``(N, 3)`` sole centre [m];
+        heading: ``(2,)`` walking direction on the floor (default +X).
+    """
+    head = np.array([1.0, 0.0]) if heading is None else np.asarray(heading, float)
+    t0, t1 = float(t[0]), float(t[-1])
+    by_side = {s: sorted((e for e in events if e.side == s), key=lambda e: e.time_s) for s in "lr"}
+    contacts = {s: contact_intervals(by_side[s], t0, t1) for s in "lr"}
+    both = _intersect(contacts["l"], contacts["r"])
+    steps: list[Step] = []
+    for s in "lr":
+        ev = by_side[s]
+        offs = [e.time_s for e in ev if e.kind == "toe_off"]
+        ivs = contacts[s]
+        for k, (x, _) in enumerate(ivs[:-1]):
+            lift = ivs[k][1]
+            land = ivs[k + 1][0]
+            if lift not in offs:
+                continue
+            before = (t >= ivs[k][0]) & (t <= lift)
+            after = (t >= land) & (t <= ivs[k + 1][1])
+            swing = (t > lift) & (t < land)
+            p0 = nan_median(sole[s][before], axis=0)
+            p1 = nan_median(sole[s][after], axis=0)
+            length = float(np.dot((np.asarray(p1) - np.asarray(p0))[:2], head))
+            height = float(np.nanmax(sole[s][swing, 2]) - p0[2]) if swing.any() else float("nan")
+            nxt = [o for o in offs if o > lift]
+            stride = (nxt[0] - lift) if nxt else float("nan")
+            if np.isfinite(stride):
+                a, b = lift, lift + stride
+                dbl = _measure(both, a, b)
+                anyc = _measure(contacts["l"], a, b) + _measure(contacts["r"], a, b) - dbl
+                single = anyc - dbl
+            else:
+                dbl = single = float("nan")
+            steps.append(Step(
+                side=s, start_s=lift, end_s=land, step_length_m=length, step_height_m=height,
+                stride_time_s=stride, speed_mps=length / stride if np.isfinite(stride) else float("nan"),
+                single_support_s=single, double_support_s=dbl,
+                duty_ratio=single / dbl if np.isfinite(dbl) and dbl > 0 else float("nan"),
+            ))
+    return sorted(steps, key=lambda st: st.start_s)
+
+
+SUMMARY_KEYS = ("step_length_m", "step_height_m", "stride_time_s", "single_support_s", "double_support_s",
+                "duty_ratio")
+
+
+def summarise(steps: Sequence[Step]) -> tuple[dict[str, float], dict[str, float]]:
+    """Trial summary (median over steps) and spread (IQR) of each parameter.
+
+    ``speed_mps`` = median step length / median stride time (so speed = step length x step frequency
+    holds exactly for the summary); ``cadence_steps_per_min`` = 120 / stride time.
+    """
+    summary: dict[str, float] = {}
+    spread: dict[str, float] = {}
+    for key in (*SUMMARY_KEYS, "speed_mps"):
+        vals = np.array([getattr(s, key) for s in steps], float)
+        vals = vals[np.isfinite(vals)]
+        summary[key] = float(np.median(vals)) if vals.size else float("nan")
+        spread[key] = float(np.subtract(*np.percentile(vals, [75, 25]))) if vals.size > 1 else float("nan")
+    med_speed = summary["speed_mps"]
+    summary["speed_mps"] = summary["step_length_m"] / summary["stride_time_s"] \
+        if summary["stride_time_s"] > 0 else float("nan")
+    summary["median_step_speed_mps"] = med_speed
+    summary["cadence_steps_per_min"] = 120.0 / summary["stride_time_s"] if summary["stride_time_s"] > 0 else float("nan")
+    spread["cadence_steps_per_min"] = float("nan")
+    return summary, spread
