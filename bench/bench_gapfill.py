@@ -1,0 +1,188 @@
+"""Gap-filling benchmark on real gap-free marker data: RMS error [mm] per method and gap length.
+
+Artificial gaps of 50, 100, 200 and 500 ms are cut into each lower-body marker (several seeded
+positions per marker, one gap at a time, every other marker intact) of
+
+- ``../shared/data/opensim-core/markers_walk.trc`` (no gaps; 100 Hz), and
+- the complete stretches (every selected marker seen) of
+  ``../shared/data/nimblephysics/camargo_levelground_ccw_fast_01_01.trc`` (200 Hz),
+
+then filled with each method of ``pipeline.clean.fill_gaps`` (``linear``, ``pchip`` and ``spline``
+(the two kinds of cubic behind fill code 2), ``rigid``, and ``auto``, the stage's policy as configured) and compared with the measured samples that were cut out. ``rigid``
+is scored only where the segment has enough partners; ``linear``/``pchip`` are scored on the same cases
+in that row group so the comparison is like with like.
+
+Run: ``.venv/bin/python bench/bench_gapfill.py`` (prints the table, writes bench/out/gapfill.json and
+bench/out/gapfill.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from pipeline.clean import CleanConfig, fill_gaps  # noqa: E402
+from pipeline.config import load_section  # noqa: E402
+
+DATA = ROOT.parent / "shared" / "data"
+GAPS_MS = (50, 100, 200, 500)
+#: label -> (method of fill_gaps, cubic_kind): "pchip" and "spline" are the two kinds behind fill code 2
+METHODS = {"linear": ("linear", None), "pchip": ("pchip", "pchip"), "spline": ("pchip", "spline"),
+           "rigid": ("rigid", None), "auto": ("auto", None)}
+
+# Segment of each lower-body source label (the marker sets of ingest give the same assignment).
+OPENSIM_SEGMENTS = {
+    "pelvis": ["R.ASIS", "L.ASIS", "R.PSIS", "L.PSIS", "S2"],
+    "thigh_r": ["R.TH1", "R.TH2", "R.TH3", "R.Knee"],
+    "shank_r": ["R.SH1", "R.SH2", "R.SH3", "R.SH4", "R.Ankle"],
+    "foot_r": ["R.Heel", "R.MT5", "R.Toe"],
+    "thigh_l": ["L.TH1", "L.TH2", "L.TH3", "L.TH4", "L.Knee"],
+    "shank_l": ["L.SH1", "L.SH2", "L.SH3", "L.Ankle"],
+    "foot_l": ["L.Heel", "L.MT5", "L.Toe"],
+}
+CAMARGO_SEGMENTS = {
+    "pelvis": ["L_ASIS", "R_ASIS", "L_PSIS", "R_PSIS"],
+    **{f"thigh_{s.lower()}": [f"{s}_Thigh_Front", f"{s}_Thigh_Rear", f"{s}_Thigh_Upper", f"{s}_Knee_Lat"]
+       for s in "LR"},
+    **{f"shank_{s.lower()}": [f"{s}_Shank_Front", f"{s}_Shank_Rear", f"{s}_Shank_Upper", f"{s}_Ankle_Lat"]
+       for s in "LR"},
+    **{f"foot_{s.lower()}": [f"{s}_Heel", f"{s}_Toe_Lat", f"{s}_Toe_Med", f"{s}_Toe_Tip"] for s in "LR"},
+}
+
+
+def load_trc(path: Path) -> tuple[float, list[str], np.ndarray]:
+    """Tiny TRC loader for this benchmark: (rate [Hz], labels, (N, M, 3) positions [m])."""
+    lines = path.read_text().splitlines()
+    keys = lines[1].split()  # header values are space-padded in some files
+    vals = lines[2].split()
+    info = {k.strip(): v.strip() for k, v in zip(keys, vals, strict=False)}
+    rate = float(info["DataRate"])
+    scale = {"mm": 1e-3, "m": 1.0}[info["Units"]]
+    labels = [c.strip() for c in lines[3].split("\t")[2:] if c.strip()]
+    rows = []
+    for line in lines[5:]:
+        if not line.strip():
+            continue
+        cells = line.split("\t")[2:2 + 3 * len(labels)]
+        cells += [""] * (3 * len(labels) - len(cells))
+        rows.append([float(c) if c.strip() else np.nan for c in cells])
+    pos = np.asarray(rows, dtype=float).reshape(len(rows), len(labels), 3) * scale
+    return rate, labels, pos
+
+
+def complete_stretches(pos: np.ndarray, min_frames: int) -> list[tuple[int, int]]:
+    """Stretches where every marker is seen, at least ``min_frames`` long."""
+    ok = np.isfinite(pos).all(axis=(1, 2))
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], ok.astype(np.int8), [0]))))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True) if b - a >= min_frames]
+
+
+def bench_dataset(
+    name: str, rate: float, labels: list[str], pos: np.ndarray, segments: dict[str, list[str]],
+    stretches: list[tuple[int, int]], cfg: CleanConfig, *, per_marker: int, seed: int,
+) -> dict[str, dict[str, list[float]]]:
+    """Squared errors [m^2] of every filled frame, by method and gap length, plus case bookkeeping."""
+    rng = np.random.default_rng(seed)
+    margin = int(round(0.3 * rate))  # room for the pchip knots and the rigid fit window
+    # errs[group][method][gap_ms] -> list of squared errors; group "all" or "rigid-capable"
+    errs: dict[str, dict[str, dict[int, list[float]]]] = {
+        g: {m: {L: [] for L in GAPS_MS} for m in METHODS} for g in ("all", "rigid")}
+    cases = {g: {L: 0 for L in GAPS_MS} for g in ("all", "rigid")}
+    for gap_ms in GAPS_MS:
+        n_gap = int(round(gap_ms * 1e-3 * rate))
+        for j, marker in enumerate(labels):
+            for _ in range(per_marker):
+                usable = [(a, b) for a, b in stretches if b - a >= n_gap + 2 * margin]
+                a, b = usable[rng.integers(len(usable))]
+                start = int(rng.integers(a + margin, b - margin - n_gap + 1))
+                stop = start + n_gap
+                seg = pos[a:b].copy()
+                truth = seg[start - a:stop - a, j].copy()
+                seg[start - a:stop - a, j] = np.nan
+                got = {}
+                for label, (method, kind) in METHODS.items():
+                    c = dataclasses.replace(cfg, cubic_kind=kind) if kind else cfg
+                    filled, _, _, _ = fill_gaps(seg, rate, labels, segments, c, method=method)
+                    got[label] = filled[start - a:stop - a, j]
+                rigid_ok = bool(np.isfinite(got["rigid"]).all())
+                groups = ["all"] + (["rigid"] if rigid_ok else [])
+                for g in groups:
+                    cases[g][gap_ms] += 1
+                    for method in METHODS:
+                        if g == "all" and method == "rigid":
+                            continue
+                        e2 = np.sum((got[method] - truth) ** 2, axis=1)
+                        errs[g][method][gap_ms].extend(e2.tolist())
+    out: dict[str, object] = {"dataset": name, "rate_hz": rate, "n_markers": len(labels), "cases": cases,
+                              "rms_mm": {}}
+    rms: dict[str, dict[str, dict[str, float | None]]] = {}
+    for g, by_m in errs.items():
+        rms[g] = {}
+        for method, by_l in by_m.items():
+            vals = {str(L): (float(np.sqrt(np.mean(v))) * 1e3 if v else None) for L, v in by_l.items()}
+            if any(x is not None for x in vals.values()):
+                rms[g][method] = vals
+    out["rms_mm"] = rms
+    return out  # type: ignore[return-value]
+
+
+def markdown(results: list[dict]) -> str:
+    """The README table: one row per dataset, case group and method; one column per gap length."""
+    head = "| data | markers (cases per gap) | method | " + " | ".join(f"{L} ms" for L in GAPS_MS) + " |"
+    lines = [head, "|" + "---|" * (3 + len(GAPS_MS))]
+    for r in results:
+        for g, label in (("all", "all"), ("rigid", "with >= 3 segment partners")):
+            n = r["cases"][g][str(GAPS_MS[0])]
+            for method, vals in r["rms_mm"][g].items():
+                cells = " | ".join("-" if vals[str(L)] is None else f"{vals[str(L)]:.1f}" for L in GAPS_MS)
+                lines.append(f"| {r['dataset']} | {label} ({n}) | {method} | {cells} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--per-marker", type=int, default=6, help="gap positions per marker and gap length")
+    ap.add_argument("--seed", type=int, default=20260101)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out")
+    args = ap.parse_args()
+    base = load_section(None, "clean", CleanConfig)
+    # the benchmark scores the fillers themselves: no length limit
+    cfg = dataclasses.replace(base, max_gap_s=10.0, rigid_max_gap_s=10.0)
+    results = []
+
+    rate, labels, pos = load_trc(DATA / "opensim-core" / "markers_walk.trc")
+    keep = [lab for seg in OPENSIM_SEGMENTS.values() for lab in seg]
+    idx = [labels.index(k) for k in keep]
+    p = pos[:, idx]
+    results.append(bench_dataset("markers_walk.trc", rate, keep, p, OPENSIM_SEGMENTS,
+                                 complete_stretches(p, p.shape[0] // 2), cfg,
+                                 per_marker=args.per_marker, seed=args.seed))
+
+    rate, labels, pos = load_trc(DATA / "nimblephysics" / "camargo_levelground_ccw_fast_01_01.trc")
+    keep = [lab for seg in CAMARGO_SEGMENTS.values() for lab in seg]
+    idx = [labels.index(k) for k in keep]
+    p = pos[:, idx]
+    results.append(bench_dataset("camargo_levelground_ccw_fast_01_01.trc", rate, keep, p, CAMARGO_SEGMENTS,
+                                 complete_stretches(p, int(2 * rate)), cfg,
+                                 per_marker=args.per_marker, seed=args.seed + 1))
+
+    results = json.loads(json.dumps(results))  # int keys -> str, as written
+    table = markdown(results)
+    print(table)
+    args.out.mkdir(parents=True, exist_ok=True)
+    payload = {"gaps_ms": list(GAPS_MS), "per_marker": args.per_marker, "seed": args.seed,
+               "config": dataclasses.asdict(cfg), "results": results}
+    (args.out / "gapfill.json").write_text(json.dumps(payload, indent=2, sort_keys=True) + "\n")
+    (args.out / "gapfill.md").write_text(table)
+
+
+if __name__ == "__main__":
+    main()
