@@ -1,0 +1,198 @@
+"""Tests of pipeline.verify on real PyBullet physics: standing, squatting, walking, a fall, both frictions,
+CoP margins on known polygons, the CLI, and an independent re-simulation of a library sample."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from pipeline import verify
+from pipeline.cli import main
+from pipeline.io.artifacts import read_json, sha256_file, write_parquet
+from pipeline.robot.kinematics import legs_ik, sole_poses
+from pipeline.robot.model import load_robot
+
+RATE_HZ = 1000.0  # the samples' control rate (notes: plan at the control rate, not interpolated)
+CFG = verify.VerifyConfig()
+
+
+@pytest.fixture(scope="module")
+def robot():  # type: ignore[no-untyped-def]
+    return load_robot("gorobot2")
+
+
+def _minimum_jerk(u: np.ndarray) -> np.ndarray:
+    u = np.clip(u, 0.0, 1.0)
+    return 10 * u**3 - 15 * u**4 + 6 * u**5
+
+
+def _frame(robot, t: np.ndarray, q: np.ndarray, support: np.ndarray | None = None) -> pd.DataFrame:  # type: ignore[no-untyped-def]
+    """A contract-shaped sample: time_s, URDF joint columns, phase, support, planned soles from FK."""
+    df = pd.DataFrame({"time_s": t})
+    for i, name in enumerate(robot.joint_names):
+        df[name] = q[:, i]
+    df["phase"] = "stand"
+    df["support"] = "double" if support is None else support
+    poses = sole_poses(robot, q)
+    # planned soles: FK with the pelvis fixed above the first pose's mid-sole (feet do not move here)
+    mid0 = (poses["l"].pos[0] + poses["r"].pos[0]) / 2.0
+    for s in "lr":
+        p = poses[s].pos - mid0 + np.array([0.0, 0.0, 0.0])
+        df[f"sole_{s}_x_m"], df[f"sole_{s}_y_m"], df[f"sole_{s}_z_m"] = p[:, 0], p[:, 1], p[:, 2] - p[0, 2]
+    return df
+
+
+def standing(robot, duration_s: float = 1.5) -> pd.DataFrame:  # type: ignore[no-untyped-def]
+    """Standing still, legs straight."""
+    t = np.arange(0.0, duration_s + 1e-9, 1.0 / RATE_HZ)
+    return _frame(robot, t, np.zeros((t.size, 12)))
+
+
+def squat(robot, depth_m: float = 0.05, duration_s: float = 2.0) -> pd.DataFrame:  # type: ignore[no-untyped-def]
+    """Squat down by depth_m and up again (minimum jerk), soles fixed and flat, pelvis upright."""
+    t = np.arange(0.0, duration_s + 1e-9, 1.0 / RATE_HZ)
+    leg = robot.legs["l"]
+    soles0 = sole_poses(robot, np.zeros(12))
+    h = 0.5 * (_minimum_jerk(t / (duration_s / 2)) - _minimum_jerk(t / (duration_s / 2) - 1.0))
+    pelvis = np.zeros((t.size, 3))
+    pelvis[:, 2] = -h * depth_m
+    sl = np.broadcast_to(soles0["l"].pos, (t.size, 3))
+    sr = np.broadcast_to(soles0["r"].pos, (t.size, 3))
+    q = legs_ik(robot, sl, sr, pelvis_pos=pelvis)
+    assert leg.thigh_m > 0
+    return _frame(robot, t, q)
+
+
+def leaning(robot, duration_s: float = 1.5) -> pd.DataFrame:  # type: ignore[no-untyped-def]
+    """A sudden lean: both ankles plantarflex 20 deg in 0.3 s, tipping the robot backwards over its heels."""
+    t = np.arange(0.0, duration_s + 1e-9, 1.0 / RATE_HZ)
+    q = np.zeros((t.size, 12))
+    a = math.radians(20.0) * _minimum_jerk((t - 0.2) / 0.3)
+    for s in ("l", "r"):
+        q[:, robot.role_index(f"ankle_pitch_{s}")] = a
+    return _frame(robot, t, q)
+
+
+# ------------------------------------------------------------------------------------------- geometry
+def test_support_margin_known_rectangle() -> None:
+    """CoP margin inside a 160 x 100 mm sole is the distance to the nearest edge; outside it is negative."""
+    corners = verify.foot_corners(np.zeros(3), np.eye(3), 0.16, 0.10)
+    assert verify.support_margin(np.array([0.03, 0.01]), corners) == pytest.approx(0.04)
+    assert verify.support_margin(np.array([0.0, 0.0]), corners) == pytest.approx(0.05)
+    assert verify.support_margin(np.array([0.10, 0.0]), corners) == pytest.approx(-0.02)
+
+
+def test_support_margin_two_feet_and_rotation() -> None:
+    """Two feet: the hull of both soles; a yawed sole's corners rotate with it."""
+    left = verify.foot_corners(np.array([0.0, 0.0625, 0.0]), np.eye(3), 0.16, 0.10)
+    right = verify.foot_corners(np.array([0.0, -0.0625, 0.0]), np.eye(3), 0.16, 0.10)
+    both = np.vstack([left, right])
+    assert verify.support_margin(np.zeros(2), both) == pytest.approx(0.08)
+    # stepped: left foot 0.1 m ahead: the hull's slanted edges are closer to the mid-point
+    ahead = verify.foot_corners(np.array([0.1, 0.0625, 0.0]), np.eye(3), 0.16, 0.10)
+    m = verify.support_margin(np.array([0.05, 0.0]), np.vstack([ahead, right]))
+    # hull edges nearest (0.05, 0): from the right sole's front-right corner (0.08, -0.1125) to the left
+    # sole's front-right corner (0.18, 0.0125), and its mirror; distance = cross / |edge|, by hand
+    edge, rel = np.array([0.1, 0.125]), np.array([0.05 - 0.08, 0.0 + 0.1125])
+    d = (edge[0] * rel[1] - edge[1] * rel[0]) / np.hypot(*edge)
+    assert d == pytest.approx(0.015 / math.hypot(0.1, 0.125))
+    assert m == pytest.approx(d, rel=1e-9)
+    c, s = math.cos(math.pi / 2), math.sin(math.pi / 2)
+    rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    rotated = verify.foot_corners(np.zeros(3), rz, 0.16, 0.10)
+    assert verify.support_margin(np.array([0.04, 0.0]), rotated) == pytest.approx(0.01)
+
+
+def test_stance_slips() -> None:
+    """Slip per stance is the largest distance from where that stance began."""
+    contact = np.array([1, 1, 1, 0, 0, 1, 1], dtype=bool)
+    xy = np.array([[0, 0], [0.001, 0], [0.0005, 0], [0.1, 0], [0.2, 0], [0.3, 0], [0.3, 0.002]])
+    assert verify.stance_slips(contact, xy) == pytest.approx([0.001, 0.002])
+
+
+def test_contact_mapping_numbers() -> None:
+    """The Table 1 law linearised at single support: d0 = (W/k)^(1/e), tangent k = e W / d0, split over 4 points."""
+    cp = verify.contact_parameters(CFG, 22.0)
+    w = 22.0 * 9.81
+    d0 = (w / (1e5 * 1000.0**1.5)) ** (1 / 1.5)
+    assert cp.static_penetration_m == pytest.approx(d0) and 1.6e-5 < d0 < 1.7e-5
+    assert cp.stiffness_n_per_m == pytest.approx(1.5 * w / d0 / 4)
+    assert cp.damping_n_s_per_m == pytest.approx(1e5 / 4)
+    sec = verify.contact_parameters(dataclasses.replace(CFG, contact_mapping="secant"), 22.0)
+    assert sec.stiffness_n_per_m == pytest.approx(cp.stiffness_n_per_m / 1.5)
+
+
+# ------------------------------------------------------------------------------------------- physics
+def test_standing_passes_at_both_frictions(robot) -> None:  # type: ignore[no-untyped-def]
+    """A standing robot passes at friction 0.8 and 0.3, tracks to a hundredth of a degree, does not slip."""
+    res = verify.verify_sample(standing(robot), robot, CFG)
+    assert res["passed"], res["reason"]
+    assert set(res["by_friction"]) == {"0.8", "0.3"}
+    for key in verify.RESULT_KEYS:
+        assert key in res and all(key in r for r in res["by_friction"].values())
+    assert res["max_tracking_error_deg"] < 0.05
+    assert res["max_foot_slip_mm"] < 0.1
+    assert res["min_cop_margin_mm"] > 40.0  # CoP near the middle of the two soles
+    assert abs(res["distance_walked_m"]) < 1e-3 and res["planned_distance_m"] == pytest.approx(0.0)
+    assert res["max_trunk_tilt_deg"] < 0.1
+
+
+def test_squat_tracks_and_passes(robot) -> None:  # type: ignore[no-untyped-def]
+    """A 5 cm squat and stand-up passes with tracking error well under the paper's 0.24 deg."""
+    run = verify.simulate(squat(robot), robot, CFG, friction=0.3)
+    assert run["passed"], run["reason"]
+    assert run["max_tracking_error_deg"] < 0.24
+    assert 0 < run["rms_tracking_error_deg"] <= run["max_tracking_error_deg"]
+    # the knees really bent: the peak knee torque is well above standing's
+    assert max(run["peak_torque_n_m"]["knee_pitch_l"], run["peak_torque_n_m"]["knee_pitch_r"]) > 1.0
+
+
+def test_sudden_lean_falls(robot) -> None:  # type: ignore[no-untyped-def]
+    """Plantarflexing both ankles 20 deg in 0.3 s tips the robot over: fell, failed, reason says why."""
+    run = verify.simulate(leaning(robot), robot, CFG, friction=0.8)
+    assert run["fell"] and not run["passed"]
+    assert run["reason"].startswith("fell at")
+    assert run["fall_time_s"] < 1.5
+    assert run["max_trunk_tilt_deg"] > CFG.fall_trunk_tilt_deg
+    assert run["max_trunk_pitch_deg"] > 25.0 and run["max_trunk_roll_deg"] < 5.0  # backwards, not sideways
+
+
+def test_verdict_combines_frictions() -> None:
+    """A sample that passes only at 0.8 is failed overall and reported as passing only at 0.8."""
+    base = {"fell": False, "max_tracking_error_deg": 0.1, "rms_tracking_error_deg": 0.05, "min_cop_margin_mm": 20.0,
+            "max_foot_slip_mm": 1.0, "max_trunk_tilt_deg": 1.0, "max_trunk_roll_deg": 1.0, "max_trunk_pitch_deg": 1.0,
+            "cop_zmp_rms_mm": 5.0, "distance_walked_m": 0.6, "planned_distance_m": 0.6, "final_position_error_mm": 2.0}
+    hi = {**base, "friction": 0.8, "passed": True, "reason": "ok"}
+    lo = {**base, "friction": 0.3, "passed": False, "reason": "foot slip 12.0 mm > 5 mm", "max_foot_slip_mm": 12.0}
+    res = verify.combine([hi, lo])
+    assert not res["passed"] and res["passed_frictions"] == [0.8]
+    assert res["reason"].startswith("passes only at friction 0.8; at 0.3: foot slip")
+    assert res["max_foot_slip_mm"] == 12.0 and set(res["by_friction"]) == {"0.8", "0.3"}
+
+
+def test_cli_writes_contract_json(robot, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """walklib verify writes the contract's keys, the sample's relative path and sha256, deterministically."""
+    sp = tmp_path / "samples" / "stand.parquet"
+    write_parquet(standing(robot, 0.6), sp, {"robot": {"name": "gorobot2"}, "source_trial": "stand"})
+    out = tmp_path / "verified" / "stand.json"
+    runner = CliRunner()
+    res = runner.invoke(main, ["verify", str(sp), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    rec = read_json(out)
+    for key in (*verify.RESULT_KEYS, "by_friction", "sample", "provenance"):
+        assert key in rec
+    assert rec["sample"] == {"file": "../samples/stand.parquet", "sha256": sha256_file(sp)}
+    first = out.read_bytes()
+    assert runner.invoke(main, ["verify", str(sp), "-o", str(out)]).exit_code == 0
+    assert out.read_bytes() == first
+    bad = tmp_path / "samples" / "bad.parquet"
+    write_parquet(standing(robot, 0.1).drop(columns=["knee_pitch_l"]), bad, {"robot": {"name": "gorobot2"}})
+    res = runner.invoke(main, ["verify", str(bad), "-o", str(tmp_path / "verified" / "bad.json")])
+    assert res.exit_code == 1 and "missing column(s) knee_pitch_l" in res.output
+    assert not (tmp_path / "verified" / "bad.json").exists()
