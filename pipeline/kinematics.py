@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.config import param
-from pipeline.errors import TrialUnusable
+from pipeline.errors import TrialUnusable, WalklibError
 from pipeline.human import angles as ang
 from pipeline.human.body import Array, body_geometry, markers_from_frame, nan_median, unit
 from pipeline.human.gait import (
@@ -30,7 +30,7 @@ from pipeline.human.gait import (
     summarise,
     walking_steps,
 )
-from pipeline.human.joint_centres import JointCentreConfig, locate_joint_centres
+from pipeline.human.joint_centres import JointCentreConfig, canonical_segments, locate_joint_centres
 
 JOINTS = ("hip", "knee", "ankle")
 SIDES = ("l", "r")
@@ -86,32 +86,38 @@ def _foot_flat(heel: Array | None, toe: Array | None, standing: Array, cfg: Gait
     return flat if flat is not None else np.zeros(len(standing), bool)
 
 
-def sole_centres(markers: Mapping[str, Array], foot: Mapping[str, Array], flat: Mapping[str, Array],
-                 floor_z_m: float) -> dict[str, Array]:
-    """Sole centre ``(N, 3)`` [m] per side: below the heel-toe mid-point, on the sole plane.
+def sole_centres(centres: Mapping[str, Array], foot: Mapping[str, Array], flat: Mapping[str, Array],
+                 floor_z_m: float) -> tuple[dict[str, Array], dict[str, float]]:
+    """Sole centre ``(N, 3)`` [m] per side: the point of the sole plane right under the ankle centre
+    (along the foot's normal), as the robot's sole frame sits under its ankle.
 
-    The sole plane's depth under the heel marker (in the calibrated foot frame) is measured over the
-    foot-flat frames, where the sole lies on the floor at ``floor_z_m``.
+    The ankle's height above its sole is measured over the foot-flat frames (sole on the floor at
+    ``floor_z_m``); returns the sole trajectories and those heights per side.
     """
     out: dict[str, Array] = {}
+    heights: dict[str, float] = {}
     for s in SIDES:
-        heel, toe = markers.get(f"heel_{s}"), markers.get(f"toe_{s}")
-        r = foot[s]
-        if heel is None or toe is None:
-            base = heel if heel is not None else toe
-            if base is None:
-                out[s] = np.full_like(r[:, :, 0], np.nan)
-                continue
-            mid_local = np.zeros((len(base), 3))
-        else:
-            base = heel
-            mid_local = np.einsum("nji,nj->ni", r, 0.5 * (toe - heel))
-        # depth of the sole plane under the base marker: its height above the floor when the foot is flat
-        sel = flat[s] if np.any(flat[s]) else np.ones(len(base), bool)
-        depth = float(nan_median(base[sel, 2] - floor_z_m))
-        local = nan_median(mid_local[sel], axis=0)
-        local = np.array([local[0], local[1], -depth])
-        out[s] = base + np.einsum("nij,j->ni", r, local)
+        ankle = centres[f"ankle_{s}"]
+        sel = flat[s] if np.any(flat[s]) else np.ones(len(ankle), bool)
+        h = float(nan_median(ankle[sel, 2] - floor_z_m))
+        heights[s] = h
+        out[s] = ankle - h * foot[s][:, :, 2]
+    return out, heights
+
+
+def marker_segments(names: list[str], meta: Mapping[str, Any]) -> dict[str, list[str]]:
+    """Segment (``thigh_l`` ...) -> markers on it: the trial's marker set where it is known, else canonical."""
+    out = canonical_segments(names)
+    set_name = meta.get("marker_set")
+    if isinstance(set_name, str) and set_name:
+        try:
+            from pipeline.io.markersets import load_marker_set
+
+            for m, seg in load_marker_set(set_name).segments.items():
+                if m in names and seg in out and m not in out[seg]:
+                    out[seg].append(m)
+        except (WalklibError, ImportError):
+            pass
     return out
 
 
@@ -157,8 +163,10 @@ def compute_kinematics(df: pd.DataFrame, meta: Mapping[str, Any], cfg: Kinematic
         raise TrialUnusable(trial, "kinematics", f"marker {exc.args[0]} missing throughout: no pelvis frame") from None
     shoes = [markers[k] for k in ("heel_l", "heel_r", "toe_l", "toe_r") if k in markers]
     standing = standing_start([mid_asis, *shoes], rate, cfg.gait)
+    segments = marker_segments(list(markers), meta)
     try:
-        jc = locate_joint_centres(markers, cfg.centres, standing=standing if standing.any() else None)
+        jc = locate_joint_centres(markers, cfg.centres, standing=standing if standing.any() else None,
+                                  segments=segments)
     except KeyError as exc:
         raise TrialUnusable(trial, "kinematics", f"marker {exc.args[0]} missing throughout") from None
     warnings += jc.warnings
@@ -176,7 +184,7 @@ def compute_kinematics(df: pd.DataFrame, meta: Mapping[str, Any], cfg: Kinematic
     frames, calib = ang.calibrate(frames, standing=standing if standing.any() else None, foot_flat=flat,
                                   mode=cfg.calibration)
     angles = ang.joint_angles(frames)
-    soles = sole_centres(markers, {s: frames[f"foot_{s}"] for s in SIDES}, flat, cfg.floor_z_m)
+    soles, _ = sole_centres(centres, {s: frames[f"foot_{s}"] for s in SIDES}, flat, cfg.floor_z_m)
 
     # walking parameters
     mean_heading = nan_median(heading, axis=0)
@@ -188,9 +196,9 @@ def compute_kinematics(df: pd.DataFrame, meta: Mapping[str, Any], cfg: Kinematic
     # trust: a number that cannot be trusted is withheld (null) with the reason
     trust: dict[str, Any] = {k: True for k in (*PARAMETER_KEYS, "events", "angles", "body")}
     n_side = {s: sum(1 for st in steps if st.side == s and np.isfinite(st.stride_time_s)) for s in SIDES}
-    if min(n_side.values()) < cfg.gait.min_steps:
+    if sum(n_side.values()) < cfg.gait.min_steps or min(n_side.values()) < 1:
         reason = (f"too few complete steps: {n_side['l']} left, {n_side['r']} right "
-                  f"(need {cfg.gait.min_steps} per side)")
+                  f"(need {cfg.gait.min_steps}, at least one per foot)")
         for k in PARAMETER_KEYS:
             trust[k] = reason
     turning_deg = float(meta.get("turning_deg") or 0.0)
@@ -241,7 +249,7 @@ def compute_kinematics(df: pd.DataFrame, meta: Mapping[str, Any], cfg: Kinematic
         "events": cfg.gait.event_method,
         "calibration": calib,
         "standing_start_s": float(t[standing][-1] - t[0]) if standing.any() else 0.0,
-        "sole": "below the heel-toe mid-point, on the sole plane found where the foot is flat",
+        "sole": "under the ankle centre along the foot normal, at the ankle height found where the foot is flat",
         "height": "leg length / 0.530 (Winter's hip height ratio)",
     }
     quality = {

@@ -52,7 +52,8 @@ class GaitConfig:
     standing_speed_mps: float = param(0.03, unit="m/s", min=0.0, max=0.5,
                                       doc="the pelvis and both feet slower than this = standing")
     min_standing_s: float = param(0.3, unit="s", min=0.0, max=10.0, doc="shortest standing calibration")
-    min_steps: int = param(2, min=1, max=100, doc="fewer complete steps (swings) per side -> parameters not trusted")
+    min_steps: int = param(3, min=1, max=100,
+                           doc="fewer complete steps (swings with a stride time), both feet together -> not trusted")
 
 
 @dataclass(frozen=True)
@@ -146,8 +147,8 @@ def events_foot_height(
     merged: list[list[int]] = []
     for r in runs:
         if merged:
-            before = np.nanmedian(fx[merged[-1][0]:merged[-1][1]])
-            after = np.nanmedian(fx[r[0]:r[1]])
+            before = nan_median(fx[merged[-1][0]:merged[-1][1]])
+            after = nan_median(fx[r[0]:r[1]])
             if not abs(after - before) > cfg.delta2_m:
                 merged[-1][1] = r[1]
                 continue
@@ -301,7 +302,8 @@ def walking_steps(
             p0 = nan_median(sole[s][before], axis=0)
             p1 = nan_median(sole[s][after], axis=0)
             length = float(np.dot((np.asarray(p1) - np.asarray(p0))[:2], head))
-            height = float(np.nanmax(sole[s][swing, 2]) - p0[2]) if swing.any() else float("nan")
+            zs = sole[s][swing, 2]
+            height = float(np.max(zs[np.isfinite(zs)]) - p0[2]) if np.isfinite(zs).any() else float("nan")
             nxt = [o for o in offs if o > lift]
             stride = (nxt[0] - lift) if nxt else float("nan")
             if np.isfinite(stride):

@@ -56,10 +56,15 @@ class JointCentreConfig:
     knee_method: str = param("markers", choices=KNEE_METHODS,
                              doc="markers (medial/lateral mid-point or lateral marker + offset), axis, circle3, sphere")
     ankle_method: str = param("markers", choices=ANKLE_METHODS, doc="as knee_method")
-    knee_offset_m: float = param(0.05, unit="m", min=0.0, max=0.2,
-                                 doc="lateral knee marker to knee centre along the knee axis (half knee width + marker)")
-    ankle_offset_m: float = param(0.04, unit="m", min=0.0, max=0.2,
-                                  doc="lateral ankle marker to ankle centre along the ankle axis")
+    knee_offset_m: float = param(0.06, unit="m", min=0.0, max=0.2,
+                                 doc="lateral knee marker to knee centre along the knee axis (half knee width + "
+                                     "marker base) for a person of offset_height_m")
+    ankle_offset_m: float = param(0.045, unit="m", min=0.0, max=0.2,
+                                  doc="lateral ankle marker to ankle centre along the ankle axis, same person")
+    offset_height_m: float = param(1.75, unit="m", min=0.5, max=2.5,
+                                   doc="body height the offsets are given for")
+    scale_offsets: bool = param(True, doc="scale the offsets by the person's height (estimated from the "
+                                          "hip centre to lateral knee marker distance, thigh = 0.245 H)")
     sphere_noise_m: float = param(0.0, unit="m", min=0.0, max=0.02,
                                   doc="marker noise for the sphere fit's bias compensation; 0 = estimate from residuals")
     min_spread_m: float = param(0.01, unit="m", min=0.0, max=0.5,
@@ -286,8 +291,32 @@ class JointCentres:
     axes: dict[str, Array] = field(default_factory=dict)
 
 
-def _side_markers(markers: Mapping[str, Array], segment: str, side: str) -> dict[str, Array]:
-    return {m: markers[f"{m}_{side}"] for m in SEGMENT_MARKERS[segment] if f"{m}_{side}" in markers}
+def canonical_segments(names: Sequence[str]) -> dict[str, list[str]]:
+    """Segment (``thigh_l`` ...) -> the canonical marker names on it that are present."""
+    out: dict[str, list[str]] = {}
+    for seg, roles in SEGMENT_MARKERS.items():
+        for side in "lr":
+            out[f"{seg}_{side}"] = [f"{r}_{side}" for r in roles if f"{r}_{side}" in names]
+    return out
+
+
+def _side_markers(markers: Mapping[str, Array], segment: str, side: str,
+                  segments: Mapping[str, Sequence[str]] | None = None) -> dict[str, Array]:
+    names = list(SEGMENT_MARKERS[segment])
+    out = {m: markers[f"{m}_{side}"] for m in names if f"{m}_{side}" in markers}
+    if segments is not None:
+        for m in segments.get(f"{segment}_{side}", ()):
+            if m in markers and m not in out and f"{m}" not in {f"{k}_{side}" for k in out}:
+                out[m] = markers[m]
+    return out
+
+
+def _two_point_frames(top: Array, bottom: Array, left: Array) -> tuple[Array, Array]:
+    """A segment frame from its two ends and a left direction, when it has too few markers for a rigid fit:
+    z along the segment, y the left direction made orthogonal to it."""
+    from pipeline.human.body import frame_from_y
+
+    return frame_from_y(left, top - bottom), top
 
 
 def _still_frames(n: int, standing: Array | None) -> Array:
@@ -297,13 +326,14 @@ def _still_frames(n: int, standing: Array | None) -> Array:
 
 
 def _hip(markers: Mapping[str, Array], side: str, cfg: JointCentreConfig,
-         pelvis: tuple[Array, Array], jc: JointCentres) -> None:
+         pelvis: tuple[Array, Array], jc: JointCentres,
+         segments: Mapping[str, Sequence[str]] | None = None) -> None:
     rp, op = pelvis
     pts = pelvis_points_local(markers, pelvis)
     width = float(np.linalg.norm(pts["asis_l"] - pts["asis_r"]))
     depth = float(np.linalg.norm(0.5 * (pts["asis_l"] + pts["asis_r"]) - pts["posterior"]))
     predicted = harrington_hip(width, depth, side)
-    thigh = _side_markers(markers, "thigh", side)
+    thigh = _side_markers(markers, "thigh", side, segments)
     local = [to_local(rp, op, p) for p in thigh.values()]
     method = cfg.hip_method
     name = f"hip_{side}"
@@ -439,6 +469,7 @@ def locate_joint_centres(
     cfg: JointCentreConfig,
     *,
     standing: Array | None = None,
+    segments: Mapping[str, Sequence[str]] | None = None,
 ) -> JointCentres:
     """Hip, knee and ankle centres per side from marker trajectories.
 
@@ -447,6 +478,8 @@ def locate_joint_centres(
         cfg: the method per joint and its parameters.
         standing: ``(N,)`` bool, frames of the standing calibration (the lateral axes of knee and ankle
             are taken from the pelvis there); None = all frames.
+        segments: segment (``thigh_l`` ...) -> marker names on it (from the marker set): cluster markers
+            beyond the canonical ones join the fits.
     Raises:
         KeyError: naming a marker the configured methods cannot do without.
     """
@@ -455,26 +488,42 @@ def locate_joint_centres(
     jc = JointCentres({}, {}, pelvis)
     still = _still_frames(n, standing)
     for side in "lr":
-        _hip(markers, side, cfg, pelvis, jc)
+        _hip(markers, side, cfg, pelvis, jc, segments)
+    scale = 1.0
+    if cfg.scale_offsets:
+        thighs = [np.nanmedian(np.linalg.norm(jc.centres[f"hip_{s}"] - markers[f"knee_lat_{s}"], axis=1))
+                  for s in "lr" if f"knee_lat_{s}" in markers]
+        if thighs:
+            # Winter: thigh = (0.530 - 0.285) H; the marker's lateral offset lengthens it by < 1 %
+            height = float(np.mean(thighs)) / (0.530 - 0.285)
+            scale = height / cfg.offset_height_m
+            jc.quality["offsets"] = {"height_estimate_m": height, "scale": scale}
+    for side in "lr":
         hip = jc.centres[f"hip_{side}"]
-        thigh_pts = [hip] + list(_side_markers(markers, "thigh", side).values())
-        if len(thigh_pts) < 3:
-            raise KeyError(f"thigh markers of side {side} (need 2 of hip, thigh, knee_lat, knee_med)")
-        thigh = rigid_frames(thigh_pts)
-        shank_markers = list(_side_markers(markers, "shank", side).values())
-        _distal(markers, "knee", side, cfg.knee_method, cfg.knee_offset_m, thigh, shank_markers,
+        thigh_markers = _side_markers(markers, "thigh", side, segments)
+        thigh_pts = [hip] + list(thigh_markers.values())
+        if len(thigh_pts) >= 3:
+            thigh = rigid_frames(thigh_pts)
+        else:
+            knee_m = markers.get(f"knee_lat_{side}", markers.get(f"knee_med_{side}"))
+            if knee_m is None:
+                raise KeyError(f"knee_lat_{side}")
+            thigh = _two_point_frames(hip, knee_m, pelvis[0][:, :, 1])
+            jc.warnings.append(f"thigh_{side}: one thigh marker: its frame leans on the pelvis's left axis")
+        shank_markers = list(_side_markers(markers, "shank", side, segments).values())
+        _distal(markers, "knee", side, cfg.knee_method, cfg.knee_offset_m * scale, thigh, shank_markers,
                 "knee_lat", "knee_med", pelvis, still, cfg, jc)
         knee = jc.centres[f"knee_{side}"]
         shank_pts = [knee] + shank_markers
-        if len(shank_pts) < 3:
-            # two points only (knee centre + ankle marker): borrow the thigh's lateral knee marker, which
-            # sits on the knee axis and so moves with the shank's top as well
-            extra = markers.get(f"knee_lat_{side}")
-            if extra is None:
-                raise KeyError(f"shank markers of side {side}")
-            shank_pts.append(extra)
-        shank = rigid_frames(shank_pts)
-        foot_markers = list(_side_markers(markers, "foot", side).values())
-        _distal(markers, "ankle", side, cfg.ankle_method, cfg.ankle_offset_m, shank, foot_markers,
+        if len(shank_pts) >= 3:
+            shank = rigid_frames(shank_pts)
+        else:
+            ankle_m = markers.get(f"ankle_lat_{side}", markers.get(f"ankle_med_{side}"))
+            if ankle_m is None:
+                raise KeyError(f"ankle_lat_{side}")
+            # two points only: the knee's axis (on both thigh and shank) gives the third direction
+            shank = _two_point_frames(knee, ankle_m, jc.axes[f"knee_{side}"])
+        foot_markers = list(_side_markers(markers, "foot", side, segments).values())
+        _distal(markers, "ankle", side, cfg.ankle_method, cfg.ankle_offset_m * scale, shank, foot_markers,
                 "ankle_lat", "ankle_med", pelvis, still, cfg, jc)
     return jc
