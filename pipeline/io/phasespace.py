@@ -160,10 +160,10 @@ def _check_frames(path: Path, frames: np.ndarray, lines: np.ndarray, what: str =
     """Frames must be finite integers that strictly increase (duplicates and backward steps are errors)."""
     if not np.all(np.isfinite(frames)):
         i = int(np.flatnonzero(~np.isfinite(frames))[0])
-        raise InputError(path, f"{what} number is {frames[i]!r}", line=int(lines[i]))
+        raise InputError(path, f"{what} number is {float(frames[i])} (not a finite number)", line=int(lines[i]))
     if np.any(frames != np.round(frames)):
         i = int(np.flatnonzero(frames != np.round(frames))[0])
-        raise InputError(path, f"{what} number {frames[i]!r} is not an integer", line=int(lines[i]))
+        raise InputError(path, f"{what} number {float(frames[i])} is not an integer", line=int(lines[i]))
     d = np.diff(frames)
     if np.any(d <= 0):
         i = int(np.flatnonzero(d <= 0)[0]) + 1
@@ -175,7 +175,7 @@ def _times(path: Path, t: np.ndarray, frames: np.ndarray, lines: np.ndarray, uni
     """Seconds from the first sample; Unix timestamps in s, ms or us are told apart by magnitude."""
     if not np.all(np.isfinite(t)):
         i = int(np.flatnonzero(~np.isfinite(t))[0])
-        raise InputError(path, f"time is {t[i]!r}", line=int(lines[i]), frame=int(frames[i]))
+        raise InputError(path, f"time is {float(t[i])} (not a finite number)", line=int(lines[i]), frame=int(frames[i]))
     if unix:
         mag = float(np.nanmedian(np.abs(t)))
         scale = 1e-6 if mag > 1e14 else 1e-3 if mag > 1e11 else 1.0
@@ -276,7 +276,7 @@ def read_long(path: Path, text: str) -> RawCapture:
         bad = ~np.isfinite(arr) | (arr != np.round(arr)) | (arr < 0)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise InputError(path, f"{what} {arr[i]!r} is not a non-negative integer", line=int(body_lines[i]))
+            raise InputError(path, f"{what} {float(arr[i])} is not a non-negative integer", line=int(body_lines[i]))
     d = np.diff(fr)
     if np.any(d < 0):
         i = int(np.flatnonzero(d < 0)[0]) + 1
