@@ -33,6 +33,12 @@ def _sibling(path: Path, stage: str, suffix: str) -> Path:
     return path.parent.parent / stage / f"{trial_id(path)}{suffix}"
 
 
+def _require(frame, path: Path, *columns: str) -> None:  # noqa: ANN001
+    missing = [c for c in columns if c not in frame.columns]
+    if missing:
+        raise InputError(path, f"no {', '.join(missing)} column (is this a walklib artefact?)")
+
+
 def trial_job(src: Path, dst: Path, *, config_path: Path) -> list[str]:
     """Record one trial from processed/tracks/<t>.parquet and its ingested/kinematics siblings."""
     from pipeline import record
@@ -41,6 +47,7 @@ def trial_job(src: Path, dst: Path, *, config_path: Path) -> list[str]:
     cfg = _cfg(config_path)
     tid = trial_id(src)
     tracks, meta = read_parquet(src)
+    _require(tracks, src, "time_s")
     warnings: list[str] = []
     raw = kin = summary = None
     ing = _sibling(src, "ingested", ".parquet")
@@ -79,6 +86,7 @@ def sample_job(src: Path, dst: Path, *, config_path: Path, robots: Path) -> list
     cfg = _cfg(config_path)
     tid = trial_id(src)
     sample, meta = read_parquet(src)
+    _require(sample, src, "time_s")
     urdf = resolve_robot(meta, robots, src)
     toml = meta.get("robot", {}).get("toml")
     toml_path = next((p for p in (Path(toml), robots / Path(toml).name) if p.is_file()), None) if toml else None
@@ -105,6 +113,7 @@ def follow_job(src: Path, dst: Path, *, config_path: Path, robots: Path, process
     if not (src / "log.parquet").is_file():
         raise InputError(src, "no log.parquet in this follow trial folder")
     log, _ = read_parquet(src / "log.parquet")
+    _require(log, src / "log.parquet", "time_s")
     summary = read_json(src / "summary.json") if (src / "summary.json").is_file() else None
     warnings = []
     person = person_meta = None
