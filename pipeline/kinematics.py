@@ -44,7 +44,7 @@ BODY_KEYS = ("height_m", "leg_length_m", "thigh_length_m", "shank_length_m", "an
 class KinematicsConfig:
     """``[kinematics]`` of configs/pipeline.toml (sub-tables ``centres`` and ``gait``)."""
 
-    calibration: str = param("standing", choices=("none", "foot", "standing"),
+    calibration: str = param("foot", choices=("none", "foot", "standing"),
                              doc="neutral offsets: none; foot (level each foot where flat); standing (+ all "
                                  "segments aligned with the pelvis during the standing start)")
     floor_z_m: float = param(0.0, unit="m", min=-5.0, max=5.0, doc="floor height in the world frame")

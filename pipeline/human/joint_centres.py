@@ -69,6 +69,9 @@ class JointCentreConfig:
                                   doc="marker noise for the sphere fit's bias compensation; 0 = estimate from residuals")
     min_spread_m: float = param(0.01, unit="m", min=0.0, max=0.5,
                                 doc="a fit needs the markers to spread at least this much (RMS) in its weakest direction")
+    min_hinge_spread_m: float = param(0.003, unit="m", min=0.0, max=0.5,
+                                      doc="the functional (hinge) axis needs the child markers' arcs to bulge this "
+                                          "much (RMS, the arc's narrow direction)")
     max_fit_error_m: float = param(0.03, unit="m", min=0.001, max=0.5,
                                    doc="a fit whose centre is further than this from the fallback is rejected")
 
@@ -390,16 +393,32 @@ def _lateral_axis_local(parent: tuple[Array, Array], pelvis: tuple[Array, Array]
 
 def _distal(markers: Mapping[str, Array], joint: str, side: str, method: str, offset_m: float,
             parent: tuple[Array, Array], child_pts: Sequence[Array], lateral: str, medial: str,
-            pelvis: tuple[Array, Array], still: Array, cfg: JointCentreConfig, jc: JointCentres) -> None:
+            pelvis: tuple[Array, Array], still: Array, cfg: JointCentreConfig, jc: JointCentres,
+            fallback_axis: tuple[Array, str] | None = None) -> None:
     """Knee or ankle centre: ``markers`` (mid-point, or lateral marker + offset), ``axis``, ``circle3``, ``sphere``."""
     name = f"{joint}_{side}"
     rp, op = parent
+    quality: dict[str, float] = {}
     lat = markers.get(f"{lateral}_{side}")
     med = markers.get(f"{medial}_{side}")
-    # the joint's lateral axis in the parent frame, pointing to the person's left (+y)
+    # the joint's lateral axis in the parent frame, pointing to the person's left (+y): the functional
+    # (hinge) axis of the child's markers when they move enough, else the pelvis's left axis at standing
     left_local = _lateral_axis_local(parent, pelvis, still)
+    axis_source = "standing lateral axis"
+    if fallback_axis is not None:
+        # another joint's axis (world, per frame) carried into this parent frame
+        loc = np.einsum("nji,nj->ni", rp, fallback_axis[0])
+        if np.isfinite(loc).any():
+            left_local, axis_source = unit(np.nanmedian(loc, axis=0)), fallback_axis[1]
+    local = [to_local(rp, op, p) for p in child_pts]
+    if local:
+        _, fdir, fspread = hinge_axis(local)
+        quality["hinge_spread_m"] = fspread
+        if np.isfinite(fdir).all() and fspread >= cfg.min_hinge_spread_m:
+            fdir = fdir if np.dot(fdir, left_local) >= 0 else -fdir
+            if np.degrees(np.arccos(np.clip(np.dot(fdir, left_local), -1, 1))) < 30.0:
+                left_local, axis_source = fdir, "functional axis"
     outward = 1.0 if side == "l" else -1.0  # lateral is +y for the left leg, -y for the right
-    quality: dict[str, float] = {}
     marker_centre: Array | None = None
     marker_method = ""
     axis_world = np.einsum("nij,j->ni", rp, left_local)
@@ -409,11 +428,10 @@ def _distal(markers: Mapping[str, Array], joint: str, side: str, method: str, of
         marker_method = "markers (medial/lateral mid-point)"
     elif lat is not None:
         marker_centre = lat - outward * offset_m * axis_world
-        marker_method = f"markers (lateral marker + {offset_m * 1000:.0f} mm along the standing lateral axis)"
+        marker_method = f"markers (lateral marker + {offset_m * 1000:.0f} mm along the {axis_source})"
     elif med is not None:
         marker_centre = med + outward * offset_m * axis_world
-        marker_method = f"markers (medial marker + {offset_m * 1000:.0f} mm)"
-    local = [to_local(rp, op, p) for p in child_pts]
+        marker_method = f"markers (medial marker + {offset_m * 1000:.0f} mm along the {axis_source})"
     centre: Array | None = None
     used = method
     if method == "markers":
@@ -525,5 +543,6 @@ def locate_joint_centres(
             shank = _two_point_frames(knee, ankle_m, jc.axes[f"knee_{side}"])
         foot_markers = list(_side_markers(markers, "foot", side, segments).values())
         _distal(markers, "ankle", side, cfg.ankle_method, cfg.ankle_offset_m * scale, shank, foot_markers,
-                "ankle_lat", "ankle_med", pelvis, still, cfg, jc)
+                "ankle_lat", "ankle_med", pelvis, still, cfg, jc,
+                fallback_axis=(jc.axes[f"knee_{side}"], "knee axis"))
     return jc
