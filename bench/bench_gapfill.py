@@ -31,6 +31,8 @@ sys.path.insert(0, str(ROOT))
 
 from pipeline.clean import CleanConfig, fill_gaps  # noqa: E402
 from pipeline.config import load_section  # noqa: E402
+from pipeline.io.markersets import load_marker_set, output_names  # noqa: E402
+from pipeline.io.trc import read_trc  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
 GAPS_MS = (50, 100, 200, 500)
@@ -38,44 +40,29 @@ GAPS_MS = (50, 100, 200, 500)
 METHODS = {"linear": ("linear", None), "pchip": ("pchip", "pchip"), "spline": ("pchip", "spline"),
            "rigid": ("rigid", None), "auto": ("auto", None)}
 
-# Segment of each lower-body source label (the marker sets of ingest give the same assignment).
-OPENSIM_SEGMENTS = {
-    "pelvis": ["R.ASIS", "L.ASIS", "R.PSIS", "L.PSIS", "S2"],
-    "thigh_r": ["R.TH1", "R.TH2", "R.TH3", "R.Knee"],
-    "shank_r": ["R.SH1", "R.SH2", "R.SH3", "R.SH4", "R.Ankle"],
-    "foot_r": ["R.Heel", "R.MT5", "R.Toe"],
-    "thigh_l": ["L.TH1", "L.TH2", "L.TH3", "L.TH4", "L.Knee"],
-    "shank_l": ["L.SH1", "L.SH2", "L.SH3", "L.Ankle"],
-    "foot_l": ["L.Heel", "L.MT5", "L.Toe"],
-}
-CAMARGO_SEGMENTS = {
-    "pelvis": ["L_ASIS", "R_ASIS", "L_PSIS", "R_PSIS"],
-    **{f"thigh_{s.lower()}": [f"{s}_Thigh_Front", f"{s}_Thigh_Rear", f"{s}_Thigh_Upper", f"{s}_Knee_Lat"]
-       for s in "LR"},
-    **{f"shank_{s.lower()}": [f"{s}_Shank_Front", f"{s}_Shank_Rear", f"{s}_Shank_Upper", f"{s}_Ankle_Lat"]
-       for s in "LR"},
-    **{f"foot_{s.lower()}": [f"{s}_Heel", f"{s}_Toe_Lat", f"{s}_Toe_Med", f"{s}_Toe_Tip"] for s in "LR"},
-}
+#: the lower-body segments the benchmark scores (marker sets also assign trunk, arm and virtual points)
+LOWER_BODY = ("pelvis", "thigh_l", "thigh_r", "shank_l", "shank_r", "foot_l", "foot_r")
+_UNIT_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 
 
-def load_trc(path: Path) -> tuple[float, list[str], np.ndarray]:
-    """Tiny TRC loader for this benchmark: (rate [Hz], labels, (N, M, 3) positions [m])."""
-    lines = path.read_text().splitlines()
-    keys = lines[1].split()  # header values are space-padded in some files
-    vals = lines[2].split()
-    info = {k.strip(): v.strip() for k, v in zip(keys, vals, strict=False)}
-    rate = float(info["DataRate"])
-    scale = {"mm": 1e-3, "m": 1.0}[info["Units"]]
-    labels = [c.strip() for c in lines[3].split("\t")[2:] if c.strip()]
-    rows = []
-    for line in lines[5:]:
-        if not line.strip():
-            continue
-        cells = line.split("\t")[2:2 + 3 * len(labels)]
-        cells += [""] * (3 * len(labels) - len(cells))
-        rows.append([float(c) if c.strip() else np.nan for c in cells])
-    pos = np.asarray(rows, dtype=float).reshape(len(rows), len(labels), 3) * scale
-    return rate, labels, pos
+def load_lower_body(path: Path, marker_set: str) -> tuple[float, list[str], np.ndarray, dict[str, list[str]]]:
+    """A TRC file's lower-body markers through ingest's reader and marker set.
+
+    Returns:
+        rate [Hz], output marker names, (N, M, 3) positions [m] (source axes: the fillers do not care),
+        segment -> markers from the marker set.
+    """
+    raw = read_trc(path)
+    mset = load_marker_set(marker_set)
+    names, _ = output_names(list(raw.labels), mset, label_kind="name")
+    seg_of = mset.segments
+    keep = [j for j, n in enumerate(names) if n is not None and seg_of.get(n) in LOWER_BODY]
+    kept = [str(names[j]) for j in keep]
+    segments: dict[str, list[str]] = {}
+    for n in kept:
+        segments.setdefault(seg_of[n], []).append(n)
+    assert raw.nominal_rate_hz is not None
+    return float(raw.nominal_rate_hz), kept, raw.positions[:, keep] * _UNIT_M[raw.units], segments
 
 
 def complete_stretches(pos: np.ndarray, min_frames: int) -> list[tuple[int, int]]:
@@ -158,19 +145,13 @@ def main() -> None:
     cfg = dataclasses.replace(base, max_gap_s=10.0, rigid_max_gap_s=10.0)
     results = []
 
-    rate, labels, pos = load_trc(DATA / "opensim-core" / "markers_walk.trc")
-    keep = [lab for seg in OPENSIM_SEGMENTS.values() for lab in seg]
-    idx = [labels.index(k) for k in keep]
-    p = pos[:, idx]
-    results.append(bench_dataset("markers_walk.trc", rate, keep, p, OPENSIM_SEGMENTS,
+    rate, names, p, segments = load_lower_body(DATA / "opensim-core" / "markers_walk.trc", "opensim_rajagopal")
+    results.append(bench_dataset("markers_walk.trc", rate, names, p, segments,
                                  complete_stretches(p, p.shape[0] // 2), cfg,
                                  per_marker=args.per_marker, seed=args.seed))
-
-    rate, labels, pos = load_trc(DATA / "nimblephysics" / "camargo_levelground_ccw_fast_01_01.trc")
-    keep = [lab for seg in CAMARGO_SEGMENTS.values() for lab in seg]
-    idx = [labels.index(k) for k in keep]
-    p = pos[:, idx]
-    results.append(bench_dataset("camargo_levelground_ccw_fast_01_01.trc", rate, keep, p, CAMARGO_SEGMENTS,
+    rate, names, p, segments = load_lower_body(
+        DATA / "nimblephysics" / "camargo_levelground_ccw_fast_01_01.trc", "camargo")
+    results.append(bench_dataset("camargo_levelground_ccw_fast_01_01.trc", rate, names, p, segments,
                                  complete_stretches(p, int(2 * rate)), cfg,
                                  per_marker=args.per_marker, seed=args.seed + 1))
 

@@ -145,29 +145,43 @@ def missing(positions: FloatArray) -> NDArray[np.bool_]:
 # spikes
 
 
-def _jump_blocks(t: FloatArray, p: FloatArray, vmax: float, max_block_s: float) -> NDArray[np.bool_]:
-    """Samples between a jump away (faster than ``vmax``) and the jump back that follows within ``max_block_s``.
+def _jump_blocks(t: FloatArray, p: FloatArray, vmax: float, max_block_s: float, dt: float) -> NDArray[np.bool_]:
+    """Samples a jump faster than ``vmax`` leads to, up to the jump back (or the gap) that follows.
+
+    A block starts where the marker jumps away (faster than ``vmax``) and ends at the next jump, within
+    ``max_block_s``, that lands nearest to where it was before; or, with no jump back, where the marker is
+    lost (a gap in the samples) within ``max_block_s``: a ghost just before an occlusion. Run on the
+    reversed samples too, which catches a ghost just after an occlusion. A lone jump with the marker
+    seen on both sides (a real discontinuity, or a bad first sample) marks nothing: there is no telling
+    which side is wrong.
 
     Args:
-        t: (K,) times of the measured samples [s]; p: (K, 3) their positions [m].
+        t: (K,) times of the measured samples [s]; p: (K, 3) their positions [m]; dt: sample period [s].
     Returns:
-        (K,) True for the samples of each such block. A jump with no jump back in time (a real
-        discontinuity, or a bad first or last sample) marks nothing: there is no telling which side is wrong.
+        (K,) True for the samples of each such block.
     """
-    step = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)
-    jumps = np.flatnonzero(step > vmax) + 1  # sample index entered by each jump
     out = np.zeros(t.size, dtype=bool)
-    i = 0
-    while i < jumps.size:
-        a = jumps[i]
-        closing = [k for k in range(i + 1, jumps.size) if t[jumps[k]] - t[a] <= max_block_s + 1e-12]
-        # the block ends at the jump that lands nearest to where the marker was before it left
-        if closing:
-            back = min(closing, key=lambda k: float(np.linalg.norm(p[jumps[k]] - p[a - 1])))
-            out[a:jumps[back]] = True
-            i = back + 1
-        else:
+    for order in (slice(None), slice(None, None, -1)):
+        tt, pp = np.abs(t[order]), p[order]
+        steps = np.abs(np.diff(tt))
+        speed = np.linalg.norm(np.diff(pp, axis=0), axis=1) / steps
+        jumps = np.flatnonzero(speed > vmax) + 1  # sample index entered by each jump
+        lost = np.flatnonzero(steps > 1.5 * dt)  # the marker is lost after these samples
+        mark = np.zeros(t.size, dtype=bool)
+        i = 0
+        while i < jumps.size:
+            a = jumps[i]
+            closing = [k for k in range(i + 1, jumps.size) if abs(tt[jumps[k]] - tt[a]) <= max_block_s + 1e-12]
+            if closing:
+                back = min(closing, key=lambda k: float(np.linalg.norm(pp[jumps[k]] - pp[a - 1])))
+                mark[a:jumps[back]] = True
+                i = back + 1
+                continue
+            gone = lost[lost >= a]
+            if gone.size and abs(tt[gone[0]] - tt[a]) <= max_block_s + 1e-12 and not speed[a - 1] <= vmax:
+                mark[a:gone[0] + 1] = True
             i += 1
+        out |= mark[order]
     return out
 
 
@@ -204,7 +218,7 @@ def detect_spikes(
             continue
         p = positions[idx, j, :]
         if max_speed_mps > 0:
-            spikes[idx[_jump_blocks(idx * dt, p, max_speed_mps, max_block_s)], j] = True
+            spikes[idx[_jump_blocks(idx * dt, p, max_speed_mps, max_block_s, dt)], j] = True
         if max_accel_mps2 > 0:
             k = max(1, round(accel_window_s * rate_hz))
             for _ in range(max_passes):
@@ -219,7 +233,11 @@ def detect_spikes(
                 # a single bad sample raises the second difference at i (2d) and at i +- k (d): keep the peak
                 padded = np.pad(over, k)
                 window_max = np.lib.stride_tricks.sliding_window_view(padded, 2 * k + 1).max(axis=1)
-                new = (over > max_accel_mps2) & (over >= window_max)
+                # only where both neighbours' second differences exist: at a gap's edge a bad sample
+                # raises its good neighbour's value, and the peak would point at the wrong sample
+                both = np.zeros(n, dtype=bool)
+                both[k:-k] = np.isfinite(acc[:-2 * k]) & np.isfinite(acc[2 * k:])
+                new = (over > max_accel_mps2) & (over >= window_max) & both
                 if not new.any():
                     break
                 spikes[new, j] = True
@@ -358,9 +376,12 @@ def fill_rigid(
     n = traj.shape[0]
     ok_m = np.isfinite(traj).all(axis=1) if valid is None else valid
     ok = ok_m & np.isfinite(partners).all(axis=(1, 2))
-    # predict over the gap and its two edge samples: the misfit at the edges is spread over the gap
-    lo_f, hi_f = max(0, start - 1), min(n, stop + 1)
-    target = partners[lo_f:hi_f]  # (G + 2, K, 3)
+    # predict over the gap and the edge samples next to it (where marker and partners are seen): the
+    # prediction's misfit there is spread over the gap
+    has_before = start - 1 >= 0 and bool(ok[start - 1])
+    has_after = stop < n and bool(ok[stop])
+    frames = np.arange(start - int(has_before), stop + int(has_after))
+    target = partners[frames]  # (G', K, 3)
     sides: list[FloatArray | None] = []
     for lo, hi in ((max(0, start - window), start), (stop, min(n, stop + window))):
         refs = np.arange(lo, hi)[ok[lo:hi]]
@@ -368,13 +389,12 @@ def fill_rigid(
             sides.append(None)
             continue
         src = partners[refs]  # (R, K, 3)
-        r, t = kabsch(src[None, :, :, :], target[:, None, :, :])  # (G + 2, R, 3, 3), (G + 2, R, 3)
+        r, t = kabsch(src[None, :, :, :], target[:, None, :, :])  # (G', R, 3, 3), (G', R, 3)
         pred = np.einsum("grij,rj->gri", r, traj[refs]) + t
         sides.append(pred.mean(axis=1))
     before, after = sides
     if before is None and after is None:
         return None
-    frames = np.arange(lo_f, hi_f)
     if before is None or after is None:
         pred_all = before if before is not None else after
     else:
@@ -383,15 +403,11 @@ def fill_rigid(
     assert pred_all is not None
     # skin slides over the segment: remove the prediction's misfit at the measured edge samples,
     # linearly across the gap, so the fill joins the measurements at both ends
-    misfit = np.zeros((2, 3))
-    w_edge = np.zeros(stop - start)
-    if start - 1 >= 0 and ok_m[start - 1]:
-        misfit[0] = traj[start - 1] - pred_all[0]
-    if stop < n and ok_m[stop]:
-        misfit[1] = traj[stop] - pred_all[-1]
+    misfit_before = traj[start - 1] - pred_all[0] if has_before else np.zeros(3)
+    misfit_after = traj[stop] - pred_all[-1] if has_after else np.zeros(3)
     w_edge = (np.arange(start, stop) - (start - 1)) / (stop - start + 1)
-    core = pred_all[(start - lo_f):(start - lo_f) + (stop - start)]
-    return core + (1.0 - w_edge)[:, None] * misfit[0] + w_edge[:, None] * misfit[1]
+    core = pred_all[int(has_before):int(has_before) + (stop - start)]
+    return core + (1.0 - w_edge)[:, None] * misfit_before + w_edge[:, None] * misfit_after
 
 
 # --------------------------------------------------------------------------------------------------

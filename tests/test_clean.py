@@ -161,14 +161,16 @@ def test_edge_gaps_are_not_extrapolated() -> None:
 
 
 def test_spikes_are_detected() -> None:
-    """A one-sample jump and a three-sample jump are spikes; the smooth samples around them are not."""
+    """One- and three-sample jumps and a ghost before a gap are spikes; the samples around them are not."""
     pos, names = _cluster()
     pos[80, 1] += [0.0, 0.0, 0.2]
     pos[150:153, 3] += [0.3, 0.0, 0.0]
     pos[200, 0] += [0.0, 0.06, 0.0]  # 6 cm for one sample: only the acceleration test sees it
+    pos[250, 2] += [0.2, 0.0, 0.0]  # a ghost just before an occlusion
+    pos[251:260, 2] = np.nan
     spikes = detect_spikes(pos, RATE, max_speed_mps=12.0, max_accel_mps2=1000.0, accel_window_s=0.01)
     expected = np.zeros_like(spikes)
-    expected[80, 1] = expected[150:153, 3] = expected[200, 0] = True
+    expected[80, 1] = expected[150:153, 3] = expected[200, 0] = expected[250, 2] = True
     np.testing.assert_array_equal(spikes, expected)
 
 
