@@ -167,8 +167,9 @@ def _check_frames(path: Path, frames: np.ndarray, lines: np.ndarray, what: str =
     d = np.diff(frames)
     if np.any(d <= 0):
         i = int(np.flatnonzero(d <= 0)[0]) + 1
-        kind = "repeats" if d[i - 1] == 0 else f"goes backwards (after frame {int(frames[i - 1])})"
-        raise InputError(path, f"frame {int(frames[i])} {kind}", line=int(lines[i]), frame=int(frames[i]))
+        kind = ("repeats the previous row's frame number" if d[i - 1] == 0
+                else f"frame number goes backwards (after frame {int(frames[i - 1])})")
+        raise InputError(path, kind, line=int(lines[i]), frame=int(frames[i]))
 
 
 def _times(path: Path, t: np.ndarray, frames: np.ndarray, lines: np.ndarray, unix: bool) -> np.ndarray:
@@ -280,7 +281,7 @@ def read_long(path: Path, text: str) -> RawCapture:
     d = np.diff(fr)
     if np.any(d < 0):
         i = int(np.flatnonzero(d < 0)[0]) + 1
-        raise InputError(path, f"frame {int(fr[i])} goes backwards (after frame {int(fr[i - 1])}); "
+        raise InputError(path, f"frame number goes backwards (after frame {int(fr[i - 1])}); "
                          "rows of a frame must be together, frames in order", line=int(body_lines[i]), frame=int(fr[i]))
     starts = np.flatnonzero(np.r_[True, d > 0])
     frames = fr[starts]
