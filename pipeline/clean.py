@@ -530,9 +530,8 @@ def _try_rigid(
     if len(through) < cfg.rigid_min_markers:
         return None
     partners = positions[:, through, :]
-    # the partners' shape where they are last/first seen with the marker must span a plane
-    ref = start - 1 if measured[start - 1, through].all() else stop
-    if not rigid_partners_ok(partners[ref], cfg.rigid_min_spread_m):
+    # the partners must span a plane (their shape is the same all through the gap: test its first frame)
+    if not rigid_partners_ok(partners[start], cfg.rigid_min_spread_m):
         return None
     return fill_rigid(positions[:, j, :], partners, start, stop, window=window, valid=measured[:, j])
 

@@ -372,3 +372,22 @@ def test_qc_json_is_valid_json_with_provenance(tmp_path: Path, config_path: Path
 def test_fill_codes_are_the_contract() -> None:
     """Fill codes are those of docs/contracts.md."""
     assert (FILL_MEASURED, FILL_LINEAR, FILL_PCHIP, FILL_RIGID, FILL_NAN) == (0, 1, 2, 3, -1)
+
+
+@pytest.mark.realdata
+def test_real_capture_ingests_and_cleans(tmp_path: Path, shared_data: Path, config_path: Path) -> None:
+    """Camargo's capture cleans: its ghost samples are removed, every short gap is filled, rigid is used."""
+    src = shared_data / "nimblephysics" / "camargo_levelground_ccw_fast_01_01.trc"
+    ingested = tmp_path / "ingested" / "camargo.parquet"
+    r = CliRunner().invoke(main, ["ingest", str(src), "-o", str(ingested), "--config", str(config_path)])
+    assert r.exit_code == 0, r.output
+    out = tmp_path / "tracks" / "camargo.parquet"
+    r = CliRunner().invoke(main, ["clean", str(ingested), "-o", str(out), "--config", str(config_path)])
+    assert r.exit_code == 0, r.output
+    qc = read_json(out.with_name("camargo.qc.json"))
+    assert qc["segments_from"].startswith("marker set camargo")
+    assert qc["markers"]["asis_r"]["spikes_removed"] == 3  # ghosts 150 mm off at frames 295-299
+    assert qc["totals"]["left_nan_pct"] == 0.0 and qc["totals"]["filled_pct"]["rigid"] > 0
+    df, _ = read_parquet(out)
+    coords = [c for c in df.columns if c.endswith(("_x", "_y", "_z"))]
+    assert df[coords].notna().all().all()
