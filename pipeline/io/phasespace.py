@@ -135,6 +135,14 @@ def _parse_table(path: Path, lines: list[str], start: int, names: list[str], sep
             what = "truncated row?" if nf < n else "extra fields"
             raise InputError(path, f"expected {n} fields, found {nf} ({what})", line=lineno)
     text = "\n".join(ln for _, ln in body)
+    # fast path: the C parser straight to floats (empty cells and nan/inf spellings included); only when
+    # it fails are the cells parsed as strings to name the offending line and column
+    try:
+        kw = {"sep": r"\s+"} if sep is None else {"sep": sep, "skipinitialspace": True}
+        fast = pd.read_csv(io.StringIO(text), header=None, names=names, dtype=float, engine="c", **kw)
+        return fast.to_numpy(dtype=float)
+    except (ValueError, pd.errors.ParserError):
+        pass
     try:
         if sep is None:
             df = pd.read_csv(io.StringIO(text), sep=r"\s+", header=None, names=names, dtype=str,
