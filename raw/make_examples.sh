@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Regenerates every capture in raw/ and raw/follow/ (and their .truth.parquet / .truth.json) with
+# `walklib synth`. Deterministic: the same code gives byte-identical captures (gzip mtime 0, seeded noise);
+# the truth files differ only in their provenance code_version when the code's commit differs.
+# Usage: raw/make_examples.sh            (from anywhere; uses .venv/bin/walklib unless WALKLIB is set)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+WALKLIB=${WALKLIB:-.venv/bin/walklib}
+synth() { "$WALKLIB" synth "$@"; }
+
+# --- library captures (raw/*.csv.gz): make build-library turns each into a robot walking sample --------
+# the paper's two follow subjects (480 Hz, as the paper): 200 mm strides in 7.20 s and 8.18 s
+synth -o raw/p175_paper.csv.gz --height-m 1.75 --speed-mps 0.027778 --step-length-m 0.2 --rate-hz 480 --seed 175 --occlusion low
+synth -o raw/p178_paper.csv.gz --height-m 1.78 --speed-mps 0.024450 --step-length-m 0.2 --rate-hz 480 --seed 178 --occlusion low
+# slow walkers whose robot speeds (x ~0.7 by Froude) span the robot's 0.03-0.2 m/s
+synth -o raw/p165_v003.csv.gz --height-m 1.65 --speed-mps 0.03 --rate-hz 120 --seed 1 --occlusion low
+synth -o raw/p160_v005.csv.gz --height-m 1.60 --speed-mps 0.05 --rate-hz 120 --seed 2 --occlusion low --first-swing l
+synth -o raw/p168_v008.csv.gz --height-m 1.68 --speed-mps 0.08 --rate-hz 120 --seed 3 --occlusion medium --heading-deg 30
+synth -o raw/p182_v012.csv.gz --height-m 1.82 --speed-mps 0.12 --rate-hz 120 --seed 4 --occlusion low
+synth -o raw/p155_v016.csv.gz --height-m 1.55 --speed-mps 0.16 --rate-hz 120 --seed 5 --occlusion none --first-swing l
+synth -o raw/p190_v022.csv.gz --height-m 1.90 --speed-mps 0.22 --rate-hz 120 --seed 6 --occlusion low --heading-deg -60
+synth -o raw/p172_v028.csv.gz --height-m 1.72 --speed-mps 0.28 --rate-hz 120 --seed 7 --occlusion high
+# normal walking
+synth -o raw/p180_v110.csv.gz --height-m 1.80 --speed-mps 1.10 --rate-hz 240 --seed 8 --occlusion low
+synth -o raw/p158_v130.csv.gz --height-m 1.58 --speed-mps 1.30 --rate-hz 240 --seed 9 --occlusion medium --heading-deg 120
+
+# --- follow captures (raw/follow/): make follow streams each to the simulated robot -----------------------
+# the paper's follow trials: 1.75 m, 200 mm, 7.20 s (~100 m/h); 1.78 m, 200 mm, 8.18 s (~88 m/h)
+synth -o raw/follow/p175_follow.csv.gz --height-m 1.75 --speed-mps 0.027778 --step-length-m 0.2 --rate-hz 480 --seed 1175 --occlusion low
+synth -o raw/follow/p178_follow.csv.gz --height-m 1.78 --speed-mps 0.024450 --step-length-m 0.2 --rate-hz 480 --seed 1178 --occlusion low --first-swing l
+# speed changes inside the robot's range: slow, faster, slow, stop
+synth -o raw/follow/p175_speedchange.csv.gz --height-m 1.75 --speed-mps 0.05 --speed-profile "16:0.15,28:0.05,42:0" --rate-hz 240 --seed 2175 --occlusion low
+synth -o raw/follow/p168_speedchange.csv.gz --height-m 1.68 --speed-mps 0.08 --speed-profile "12:0.25,22:0.10,34:0" --rate-hz 240 --seed 2168 --occlusion low --heading-deg 45
+# where the paper never went: a person at about 0.2 m/s, near the top of the library's range
+synth -o raw/follow/p180_v020.csv.gz --height-m 1.80 --speed-mps 0.20 --rate-hz 480 --seed 2180 --occlusion low
