@@ -120,16 +120,22 @@ def human_chains(kin: pd.DataFrame) -> list[np.ndarray]:
 
 def stick_figures(kin: pd.DataFrame, robot_chains: Sequence[np.ndarray] | None, *, robot_time_s: np.ndarray | None,
                   human_period_s: float | None, robot_period_s: float | None, n_figures: int = 12,
-                  scaled_chains: Sequence[np.ndarray] | None = None, width_in: float = 10.0) -> Figure:
+                  scaled_chains: Sequence[np.ndarray] | None = None, width_in: float = 10.0,
+                  human_window_s: tuple[float, float] | None = None,
+                  robot_steady_start_s: float | None = None) -> Figure:
     """Fig. 6: sagittal stick figures of the person (before scaling) and the robot sample (after).
 
-    Each panel shows one gait cycle: the person's first full period and the robot's first steady period.
+    Each panel shows one gait cycle: the person's ``human_window_s`` (else the first period) and the
+    robot's first steady period (``phase == "steady"`` when the sample has phases).
     """
     panels = 1 + (scaled_chains is not None) + (robot_chains is not None)
     fig = new_figure(width_in, width_in * 0.42)
     axes = np.atleast_1d(fig.subplots(1, panels))
     t = kin["time_s"].to_numpy(dtype=float)
-    sel = (t - t[0] <= human_period_s) if human_period_s else np.ones(len(t), dtype=bool)
+    if human_window_s is not None:
+        sel = (t >= human_window_s[0]) & (t <= human_window_s[1])
+    else:
+        sel = (t - t[0] <= human_period_s) if human_period_s else np.ones(len(t), dtype=bool)
     chains = [c[sel] for c in human_chains(kin)]
     cols = [SIDE_COLOURS["l"], SIDE_COLOURS["r"]]
     _sagittal_sticks(axes[0], chains, cols, n_figures, t[sel], "person, before scaling")
@@ -139,7 +145,8 @@ def stick_figures(kin: pd.DataFrame, robot_chains: Sequence[np.ndarray] | None, 
         k += 1
     if robot_chains is not None and robot_time_s is not None:
         rt = robot_time_s
-        rsel = (rt - rt[0] <= robot_period_s) if robot_period_s else np.ones(len(rt), dtype=bool)
+        t0 = rt[0] if robot_steady_start_s is None else robot_steady_start_s
+        rsel = ((rt >= t0) & (rt - t0 <= robot_period_s)) if robot_period_s else np.ones(len(rt), dtype=bool)
         _sagittal_sticks(axes[k], [c[rsel] for c in robot_chains], cols, n_figures, rt[rsel],
                          "robot sample (after scaling)")
     fig.suptitle("Stick figures over one gait cycle (paper Fig. 6); blue left, red right", fontsize=11)
@@ -148,7 +155,7 @@ def stick_figures(kin: pd.DataFrame, robot_chains: Sequence[np.ndarray] | None, 
 
 def joint_angles(kin: pd.DataFrame, sample: pd.DataFrame | None, joint_map: Mapping[str, str], *,
                  human_period_s: float | None, robot_period_s: float | None, side: str = "l",
-                 width_in: float = 10.0) -> Figure:
+                 width_in: float = 10.0, human_window_s: tuple[float, float] | None = None) -> Figure:
     """Fig. 7: the person's and the robot's joint angles [deg] of one leg against gait cycles.
 
     ``joint_map`` maps a role name (``hip_pitch_l``) to the sample's joint column. The robot curve is the
@@ -156,6 +163,9 @@ def joint_angles(kin: pd.DataFrame, sample: pd.DataFrame | None, joint_map: Mapp
     """
     fig = new_figure(width_in, width_in * 0.6)
     axes = fig.subplots(3, 2, sharex=True).ravel()
+    if human_window_s is not None:
+        t_all = kin["time_s"].to_numpy(dtype=float)
+        kin = kin[(t_all >= human_window_s[0]) & (t_all <= human_window_s[1])]
     th = kin["time_s"].to_numpy(dtype=float)
     xh = (th - th[0]) / human_period_s if human_period_s else th - th[0]
     rob = None

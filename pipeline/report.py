@@ -251,6 +251,39 @@ def _pointer(*parts: Any) -> str:
 # robot geometry for Fig. 6
 
 
+def gait_window(summary: Mapping[str, Any] | None, time_s: np.ndarray | None, *,
+                whole: bool = False) -> tuple[float, float] | None:
+    """A time window [s] of steady walking from the gait events: one stride between two heel strikes of the
+    same foot nearest the middle of the trial, or (``whole``) the first to the last heel strike."""
+    if not summary or time_s is None or not len(time_s):
+        return None
+    events = [e for e in summary.get("events") or [] if isinstance(e, Mapping) and e.get("kind") == "heel_strike"]
+    best: tuple[float, float] | None = None
+    mid = 0.5 * (float(time_s[0]) + float(time_s[-1]))
+    for side in ("l", "r"):
+        hs = sorted(float(e["time_s"]) for e in events if e.get("side") == side and _is_number(e.get("time_s")))
+        if len(hs) < 2:
+            continue
+        if whole:
+            cand = (hs[0], hs[-1])
+            if best is None or cand[1] - cand[0] > best[1] - best[0]:
+                best = cand
+            continue
+        pairs = list(zip(hs[:-1], hs[1:], strict=True))
+        cand = min(pairs, key=lambda p: abs(0.5 * (p[0] + p[1]) - mid))
+        if best is None or abs(0.5 * sum(cand) - mid) < abs(0.5 * sum(best) - mid):
+            best = cand
+    return best
+
+
+def steady_start(sample: pd.DataFrame) -> float | None:
+    """Time [s] of the sample's first steady row (None without phases or a steady part)."""
+    if "phase" not in sample:
+        return None
+    steady = sample["phase"].astype(str).to_numpy() == "steady"
+    return float(sample["time_s"].to_numpy()[steady][0]) if steady.any() else None
+
+
 def robot_chains(sample: pd.DataFrame, meta: Mapping[str, Any], layout: Layout) -> tuple[list[np.ndarray] | None, dict[str, str]]:
     """Robot hip-knee-ankle-sole chains (N, 4, 3) [m] per side from the sample (URDF FK), and role -> joint.
 
@@ -356,9 +389,11 @@ def trial_page(tid: str, layout: Layout, cfg: ReportConfig, written: Written) ->
             filled = rec.get("filled_pct") if isinstance(rec.get("filled_pct"), Mapping) else {}
             methods = [k for k, v in filled.items() if _is_number(v) and v > 0]
             gaps_cell = text_cell("?")
-            if tracks is not None and f"{m}_fill" in tracks[0]:
-                gaps_cell = num(fill_runs(tracks[0][f"{m}_fill"].to_numpy()), f"{tr_src}#gaps/{m}")
             p = prefix + m.replace("~", "~0").replace("/", "~1")
+            if _is_number(rec.get("n_gaps")):
+                gaps_cell = num(rec["n_gaps"], f"{src}#{p}/n_gaps")
+            elif tracks is not None and f"{m}_fill" in tracks[0]:
+                gaps_cell = num(fill_runs(tracks[0][f"{m}_fill"].to_numpy()), f"{tr_src}#gaps/{m}")
             rows.append([text_cell(m), gaps_cell, num(rec.get("missing_pct"), f"{src}#{p}/missing_pct")]
                         + [num(filled.get(k, 0.0) if filled else None, f"{src}#{p}/filled_pct/{k}")
                            for k in ("linear", "pchip", "rigid")]
@@ -383,7 +418,7 @@ def trial_page(tid: str, layout: Layout, cfg: ReportConfig, written: Written) ->
         tdf, tmeta = tracks
         names = record.marker_names(tdf, tmeta)
         marker = cfg.fig5_marker if cfg.fig5_marker in names else None
-        fills = {m: int((tdf[f"{m}_fill"] != 0).sum()) for m in names if f"{m}_fill" in tdf}
+        fills = {m: int((tdf[f"{m}_fill"] > 0).sum()) for m in names if f"{m}_fill" in tdf}
         if marker is None or fills.get(marker, 0) == 0:
             best = max(fills, key=lambda m: fills[m], default=None) if fills else None
             if best is not None and fills[best] > 0:
@@ -440,13 +475,15 @@ def trial_page(tid: str, layout: Layout, cfg: ReportConfig, written: Written) ->
     hp = (kj or {}).get("stride_time_s") if kj else None
     rp = (smeta.get("params") or {}).get("period_s")
     chains, roles = (robot_chains(sample[0], smeta, layout) if sample is not None else (None, {}))
+    window = gait_window(kj, kin[0]["time_s"].to_numpy(dtype=float) if kin else None)
     body.append("<h2>Stick figures before and after scaling (Fig. 6)</h2>")
     if kin is None:
         body.append(missing("the kinematics (joint centres)", layout.rel(a.path("kinematics")), a.why("kinematics")))
     else:
         png = fig_dir / "fig6_sticks.png"
         _save(plots.stick_figures(kin[0], chains, robot_time_s=sample[0]["time_s"].to_numpy() if chains else None,
-                                  human_period_s=hp, robot_period_s=rp, n_figures=cfg.stick_figures, width_in=w),
+                                  human_period_s=hp, robot_period_s=rp, n_figures=cfg.stick_figures, width_in=w,
+                                  human_window_s=window, robot_steady_start_s=steady_start(sample[0]) if sample else None),
               png, cfg, written)
         body.append(image(page_dir, png, "Fig. 6", "Sagittal stick figures over one gait cycle: the person's joint "
                           "centres, and the robot's (URDF forward kinematics of the sample, soles on the plan)."))
@@ -460,10 +497,11 @@ def trial_page(tid: str, layout: Layout, cfg: ReportConfig, written: Written) ->
     else:
         png = fig_dir / "fig7_angles.png"
         jm = {r: j for r, j in roles.items()} if roles else {c: c for c in (sample[0].columns if sample else [])}
+        walk = gait_window(kj, kin[0]["time_s"].to_numpy(dtype=float), whole=True)
         _save(plots.joint_angles(kin[0], sample[0] if sample else None, jm, human_period_s=hp, robot_period_s=rp,
-                                 width_in=w), png, cfg, written)
+                                 width_in=w, human_window_s=walk), png, cfg, written)
         body.append(image(page_dir, png, "Fig. 7", "Left leg; each curve against its own gait cycles "
-                          "(person: whole trial; robot: the steady part of the sample)."))
+                          "(person: first to last heel strike; robot: the steady part of the sample)."))
 
     # --- fit comparison
     body.append("<h2>Fit comparison</h2>")
