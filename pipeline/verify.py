@@ -67,7 +67,7 @@ class VerifyConfig:
     contact_points_per_foot: int = param(4, min=1, max=16, doc="PyBullet contact points of a box foot on a plane")
     contact_mapping: str = param("tangent", choices=("tangent", "secant"),
                                  doc="linear stiffness = tangent or secant of the law at the static penetration")
-    friction_anchor: bool = param(True, doc="PyBullet frictionAnchor on the feet: static friction holds without creep")
+    friction_anchor: bool = param(False, doc="PyBullet frictionAnchor on the feet (no creep, but rocks at landings)")
     # fall detection
     fall_trunk_tilt_deg: float = param(30.0, unit="deg", min=1.0, max=90.0, doc="trunk tilt that counts as a fall")
     fall_base_height_ratio: float = param(0.6, min=0.0, max=1.0,
