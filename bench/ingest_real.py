@@ -58,7 +58,7 @@ def main() -> None:
     data = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(os.environ.get("WALKLIB_SHARED_DATA", ROOT.parent / "shared" / "data"))
     cfg = load_section(DEFAULT_CONFIG, "ingest", IngestConfig)
     files = sorted(f for f in data.rglob("*") if f.name.lower().endswith(CAPTURE_SUFFIXES))
-    hdr = (f"{'file':45s} {'set':18s} {'Hz':>6s} {'frames':>6s} {'up':>3s} {'rot':>7s} "
+    hdr = (f"{'file':52s} {'set':18s} {'Hz':>6s} {'frames':>6s} {'up':>3s} {'rot':>7s} "
            f"{'pelvis_z':>8s} {'dir':>6s} {'fwd%':>5s} {'speed':>6s} {'turn':>5s} {'s':>5s}")
     print(hdr)
     print("-" * len(hdr))
@@ -71,7 +71,7 @@ def main() -> None:
         m = res.meta
         fig = pelvis_figures(res.frame, m)
         turn = f"{m['turning_deg']:.0f}{'*' if m['turning'] else ''}"
-        print(f"{str(f.relative_to(data)):45s} {str(m['marker_set']):18s} {m['rate_hz']:6.1f} {m['n_frames']:6d} "
+        print(f"{str(f.relative_to(data)):52s} {str(m['marker_set']):18s} {m['rate_hz']:6.1f} {m['n_frames']:6d} "
               f"{m['axes']['up_source_axis']:>3s} {m['heading_deg']:7.1f} {fig['pelvis_z_m']:8.3f} "
               f"{fig['direction_deg']:6.1f} {100 * fig['forward_frac']:5.0f} {fig['speed_mps']:6.2f} {turn:>5s} {dt:5.2f}")
     print("\npelvis_z: median height of the pelvis markers above Z = 0 [m]; dir: direction of the median pelvis "
