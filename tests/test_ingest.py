@@ -279,3 +279,29 @@ def test_real_captures_ingest(shared_data: Path, rel: str) -> None:
     assert abs(math.degrees(math.atan2(np.median(vy[ok]), np.median(vx[ok])))) < 5.0
     # left markers to the left (+Y) of the right ones
     assert np.nanmedian(df["asis_l_y"] - df["asis_r_y"]) > 0.1
+
+
+def test_cli_uneven_unix_timestamps_are_resampled(tmp_path: Path) -> None:
+    """A wide CSV with jittered Unix timestamps and a dropped frame comes out on a uniform grid."""
+    rng = np.random.default_rng(5)
+    world = walker(n=300, rate=200.0, speed=1.2)
+    t = 1.7e9 + np.arange(300) / 200.0 + rng.uniform(-0.2, 0.2, 300) / 200.0
+    keep = np.ones(300, bool)
+    keep[150] = False  # a dropped frame
+    ps = world[keep] @ PS_FROM_WORLD.T * 1000.0
+    head = "frame,timestamp," + ",".join(f"{i}_{a}" for i in range(21) for a in ("x", "y", "z", "cond"))
+    lines = [head]
+    for k, (fr, stamp) in enumerate(zip(np.flatnonzero(keep), t[keep], strict=True)):
+        cells = [str(fr), f"{stamp:.6f}"] + [f"{v:.3f}" for j in range(21) for v in (*ps[k, j], 1)]
+        lines.append(",".join(cells))
+    src = tmp_path / "jitter.csv"
+    src.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "jitter.parquet"
+    r = CliRunner().invoke(main, ["ingest", str(src), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "resampled onto a uniform" in r.output
+    df, meta = read_parquet(out)
+    assert meta["time"]["resampled"] is True and meta["rate_hz"] == pytest.approx(200.0, rel=0.01)
+    np.testing.assert_allclose(np.diff(df["time_s"]), 1.0 / meta["rate_hz"], rtol=1e-9)
+    assert df["sacrum_x"].isna().sum() >= 1  # the dropped frame is a gap, not bridged
+    assert df["sacrum_x"].isna().mean() < 0.02

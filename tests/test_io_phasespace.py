@@ -211,3 +211,27 @@ def test_sniffing_layouts() -> None:
     assert sniff_layout("# c\nframe,time,id,x,y,z,cond\n") == "phasespace_csv_long"
     assert sniff_layout("1 2 3 4 5 6 0 1.3e9\n") == "phasespace_mhad"
     assert sniff_layout("hello world\n") == "unknown"
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    n=st.integers(min_value=1, max_value=12),
+    ids=st.lists(st.integers(min_value=0, max_value=60), min_size=1, max_size=5, unique=True),
+    seed=st.integers(min_value=0, max_value=2**16),
+)
+def test_wide_roundtrip_property(tmp_path_factory: pytest.TempPathFactory, n: int, ids: list[int], seed: int) -> None:
+    """Any wide CSV reads back its seen samples exactly and NaN exactly where cond <= 0."""
+    rng = np.random.default_rng(seed)
+    pos = np.round(rng.uniform(-3000, 3000, size=(n, len(ids), 3)), 4)
+    cond = rng.choice([-1.0, 0.0, 1.0, 7.5], size=(n, len(ids)))
+    path = tmp_path_factory.mktemp("prop") / "w.csv"
+    raw = read_phasespace(_write_wide(path, pos, np.arange(n) / 100.0, cond=cond, ids=ids))
+    order = np.argsort(ids)
+    seen = cond[:, order] > 0
+    assert raw.labels == tuple(str(i) for i in sorted(ids))
+    np.testing.assert_array_equal(np.isnan(raw.positions[..., 0]), ~seen)
+    np.testing.assert_allclose(raw.positions[seen], pos[:, order][seen], atol=1e-9)
