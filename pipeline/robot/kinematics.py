@@ -85,13 +85,6 @@ def pelvis_rotation(yaw: np.ndarray | float, roll: np.ndarray | float, pitch: np
     return rot_z(yaw) @ rot_x(roll) @ rot_y(pitch)
 
 
-def _axis_angle(axis: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Rodrigues: (N,) angles about a unit axis -> (N, 3, 3)."""
-    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    s, c = np.sin(q)[:, None, None], np.cos(q)[:, None, None]
-    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
-
-
 def _as_q(q: np.ndarray) -> tuple[np.ndarray, bool]:
     q = np.asarray(q, dtype=float)
     single = q.ndim == 1
@@ -101,13 +94,119 @@ def _as_q(q: np.ndarray) -> tuple[np.ndarray, bool]:
     return q2, single
 
 
-def _base(n: int, base_pos: np.ndarray | None, base_rot: np.ndarray | None) -> np.ndarray:
-    t = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
-    if base_rot is not None:
-        t[:, :3, :3] = np.broadcast_to(np.asarray(base_rot, dtype=float), (n, 3, 3))
-    if base_pos is not None:
-        t[:, :3, 3] = np.broadcast_to(np.asarray(base_pos, dtype=float), (n, 3))
-    return t
+def _mul(a, b):  # type: ignore[no-untyped-def]
+    """a * b where either may be a Python float; exact 0.0 and 1.0 floats short-cut (sparse constants)."""
+    if isinstance(a, float):
+        if a == 0.0:
+            return 0.0
+        if a == 1.0:
+            return b
+    if isinstance(b, float):
+        if b == 0.0:
+            return 0.0
+        if b == 1.0:
+            return a
+    return a * b
+
+
+def _add(a, b):  # type: ignore[no-untyped-def]
+    if isinstance(a, float) and a == 0.0:
+        return b
+    if isinstance(b, float) and b == 0.0:
+        return a
+    return a + b
+
+
+def _mm(a: list, b: list) -> list:
+    """3x3 product of nested lists whose entries are floats or (N,) arrays."""
+    out = []
+    for i in range(3):
+        row = []
+        for k in range(3):
+            acc = _mul(a[i][0], b[0][k])
+            acc = _add(acc, _mul(a[i][1], b[1][k]))
+            acc = _add(acc, _mul(a[i][2], b[2][k]))
+            row.append(acc)
+        out.append(row)
+    return out
+
+
+def _mv(a: list, v: list) -> list:
+    return [_add(_add(_mul(a[i][0], v[0]), _mul(a[i][1], v[1])), _mul(a[i][2], v[2])) for i in range(3)]
+
+
+def _consts(m: np.ndarray) -> list:
+    return [[float(x) for x in row] for row in m]
+
+
+def _axis_rotation(axis: np.ndarray, angle: np.ndarray) -> list:
+    """Rodrigues I + sin q K + (1 - cos q) K^2 as a nested list, constants kept as floats."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    k2 = k @ k
+    s, omc = np.sin(angle), 1.0 - np.cos(angle)
+    out = []
+    for i in range(3):
+        row = []
+        for j in range(3):
+            e = 1.0 if i == j else 0.0
+            e = _add(e, _mul(float(k[i, j]), s))
+            e = _add(e, _mul(float(k2[i, j]), omc))
+            row.append(e)
+        out.append(row)
+    return out
+
+
+def _chain(model: RobotModel, q2: np.ndarray, base_pos: np.ndarray | None,
+           base_rot: np.ndarray | None) -> dict[str, tuple[list, list]]:
+    """Per link (rotation as a nested 3x3 list, position as a 3-list) of floats or (N,) arrays.
+
+    Structure of arrays: batched 3x3 products of (N, 3, 3) stacks are slow in numpy (a dispatch per
+    matrix); entry-wise (N,) arithmetic that skips the many exact zeros of URDF origins is ~5x faster.
+    """
+    n = q2.shape[0]
+    if base_rot is None:
+        r0: list = _consts(np.eye(3))
+    else:
+        br = np.broadcast_to(np.asarray(base_rot, dtype=float), (n, 3, 3))
+        r0 = [[np.ascontiguousarray(br[:, i, j]) for j in range(3)] for i in range(3)]
+    if base_pos is None:
+        p0: list = [0.0, 0.0, 0.0]
+    else:
+        bp = np.broadcast_to(np.asarray(base_pos, dtype=float), (n, 3))
+        p0 = [np.ascontiguousarray(bp[:, i]) for i in range(3)]
+    frames: dict[str, tuple[list, list]] = {model.base_link: (r0, p0)}
+    role_col = {name: i for i, name in enumerate(model.joint_names)}
+    for j in model.joints:
+        r_par, p_par = frames[j.parent]
+        t_o = j.origin
+        r_o = _consts(t_o[:3, :3])
+        p = [_add(p_par[i], v) for i, v in enumerate(_mv(r_par, [float(x) for x in t_o[:3, 3]]))]
+        r = _mm(r_par, r_o)
+        col = role_col.get(j.name)
+        if j.type != "fixed" and col is not None:
+            angle = q2[:, col]
+            if j.type == "prismatic":
+                d = _mv(r, [float(x) for x in j.axis])
+                p = [_add(p[i], _mul(d[i], angle)) for i in range(3)]
+            else:
+                r = _mm(r, _axis_rotation(j.axis, angle))
+        frames[j.child] = (r, p)
+    return frames
+
+
+def _stack_rot(r: list, n: int) -> np.ndarray:
+    out = np.empty((n, 3, 3))
+    for i in range(3):
+        for k in range(3):
+            out[:, i, k] = r[i][k]
+    return out
+
+
+def _stack_pos(p: list, n: int) -> np.ndarray:
+    out = np.empty((n, 3))
+    for i in range(3):
+        out[:, i] = p[i]
+    return out
 
 
 def link_transforms(model: RobotModel, q: np.ndarray, base_pos: np.ndarray | None = None,
@@ -119,24 +218,15 @@ def link_transforms(model: RobotModel, q: np.ndarray, base_pos: np.ndarray | Non
     """
     q2, single = _as_q(q)
     n = q2.shape[0]
-    out = np.empty((n, len(model.links), 4, 4))
-    out[:, model.link_index(model.base_link)] = _base(n, base_pos, base_rot)
-    role_col = {name: i for i, name in enumerate(model.joint_names)}
-    for j in model.joints:
-        parent = out[:, model.link_index(j.parent)]
-        t = parent @ j.origin
-        if j.type != "fixed":
-            col = role_col.get(j.name)
-            angle = q2[:, col] if col is not None else np.zeros(n)
-            if j.type == "prismatic":
-                move = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
-                move[:, :3, 3] = angle[:, None] * j.axis
-                t = t @ move
-            else:
-                move = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
-                move[:, :3, :3] = _axis_angle(j.axis, angle)
-                t = t @ move
-        out[:, model.link_index(j.child)] = t
+    frames = _chain(model, q2, base_pos, base_rot)
+    out = np.zeros((n, len(model.links), 4, 4))
+    out[..., 3, 3] = 1.0
+    for name, (r, p) in frames.items():
+        i = model.link_index(name)
+        for a in range(3):
+            for b in range(3):
+                out[:, i, a, b] = r[a][b]
+            out[:, i, a, 3] = p[a]
     return out[0] if single else out
 
 
@@ -149,24 +239,36 @@ def link_pose(model: RobotModel, q: np.ndarray, link: str, base_pos: np.ndarray 
 def sole_poses(model: RobotModel, q: np.ndarray, base_pos: np.ndarray | None = None,
                base_rot: np.ndarray | None = None) -> dict[str, Pose]:
     """Sole-centre poses {"l", "r"}: pos (N, 3) [m], rot (N, 3, 3); frame = base frame at q = 0."""
-    frames = link_transforms(model, q, base_pos, base_rot)
+    q2, single = _as_q(q)
+    n = q2.shape[0]
+    frames = _chain(model, q2, base_pos, base_rot)
     out = {}
     for side in SIDES:
         leg = model.legs[side]
-        t = frames[..., model.link_index(leg.sole_link), :, :]
-        pos = t[..., :3, :3] @ leg.sole_link_offset_m + t[..., :3, 3]
-        out[side] = Pose(pos, t[..., :3, :3] @ leg.foot_rot0.T)
+        r, p = frames[leg.sole_link]
+        pos = _stack_pos([_add(p[i], v) for i, v in enumerate(_mv(r, [float(x) for x in leg.sole_link_offset_m]))], n)
+        rot = _stack_rot(_mm(r, _consts(leg.foot_rot0.T)), n)
+        out[side] = Pose(pos[0], rot[0]) if single else Pose(pos, rot)
     return out
 
 
 def centre_of_mass(model: RobotModel, q: np.ndarray, base_pos: np.ndarray | None = None,
                    base_rot: np.ndarray | None = None) -> np.ndarray:
     """Whole-body centre of mass (N, 3) [m] from the URDF link masses and CoM offsets."""
-    frames = link_transforms(model, q, base_pos, base_rot)
-    masses = np.array([lk.mass_kg for lk in model.links])
-    coms = np.stack([lk.com_m for lk in model.links])  # (L, 3)
-    world = np.einsum("...lij,lj->...li", frames[..., :3, :3], coms) + frames[..., :3, 3]
-    return np.einsum("...li,l->...i", world, masses) / masses.sum()
+    q2, single = _as_q(q)
+    n = q2.shape[0]
+    frames = _chain(model, q2, base_pos, base_rot)
+    total: list = [0.0, 0.0, 0.0]
+    mass = 0.0
+    for lk in model.links:
+        if lk.mass_kg == 0.0:
+            continue
+        r, p = frames[lk.name]
+        c = _mv(r, [float(x) for x in lk.com_m])
+        total = [_add(total[i], _mul(float(lk.mass_kg), _add(p[i], c[i]))) for i in range(3)]
+        mass += lk.mass_kg
+    com = _stack_pos([_mul(1.0 / mass, v) for v in total], n)
+    return com[0] if single else com
 
 
 def _targets(pos: np.ndarray, rot: np.ndarray | None, pelvis_pos: np.ndarray | None,
