@@ -9,8 +9,9 @@ Order of the work, per trial:
 1. :func:`detect_spikes`: samples a body cannot reach (faster than ``spike_max_speed_mps`` from the last
    trusted sample, or a second difference above ``spike_max_accel_mps2``) become gaps.
 2. :func:`fill_gaps`: each interior gap gets one method (``auto``: ``rigid`` when at least three other
-   markers of the same segment are measured through the gap and around it, otherwise ``pchip`` up to
-   ``max_gap_s``). Longer gaps stay NaN and are reported as :class:`GapTooLong`. Gaps touching the
+   markers of the same segment are measured through the gap and around it, otherwise the cubic
+   (``pchip``, fill code 2) up to ``max_gap_s``; the cubic also for gaps up to ``auto_cubic_max_gap_s``,
+   where it is the more accurate of the two). Longer gaps stay NaN and are reported as :class:`GapTooLong`. Gaps touching the
    start or the end of the trial are never extrapolated.
 3. :func:`butterworth` (zero lag, ``sosfiltfilt``) or :func:`moving_average` (the paper's eq. 2), each
    applied per contiguous run of finite samples, so NaNs stay NaN.
@@ -54,6 +55,8 @@ class CleanConfig:
                              doc="longest gap filled by interpolation (linear, pchip)")
     rigid_max_gap_s: float = param(1.0, unit="s", min=0.0, max=60.0,
                                    doc="longest gap filled from the marker's segment partners")
+    auto_cubic_max_gap_s: float = param(0.06, unit="s", min=0.0, max=60.0,
+                                        doc="auto uses the cubic even where rigid is possible for gaps up to this long")
     rigid_min_markers: int = param(3, min=3, max=64,
                                    doc="segment partners that must be measured through the gap")
     rigid_window_s: float = param(0.1, unit="s", min=0.0, max=5.0,
@@ -494,7 +497,8 @@ def fill_gaps(
             duration_s = (stop - start) / rate_hz
             chosen: str | None = None
             filled: FloatArray | None = None
-            if method in ("auto", "rigid") and duration_s <= cfg.rigid_max_gap_s + 1e-12:
+            short = method == "auto" and duration_s <= cfg.auto_cubic_max_gap_s + 1e-12
+            if method in ("auto", "rigid") and duration_s <= cfg.rigid_max_gap_s + 1e-12 and not short:
                 filled = _try_rigid(positions, measured, j, [col[p] for p in partner_map[name]],
                                     start, stop, window, cfg)
                 if filled is not None:

@@ -14,6 +14,8 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from pipeline.clean import (
@@ -240,8 +242,9 @@ def test_qc_numbers_on_a_constructed_case() -> None:
     assert m["asis_l"]["filled_pct"]["pchip"] == 5.0  # its own 150:160 gap has only 2 partners
     assert m["asis_r"]["left_nan_pct"] == 2.5 and m["asis_r"]["longest_gap_s"] == 0.05
     assert m["psis_l"]["filled_pct"]["rigid"] == 35.0 and m["psis_l"]["longest_gap_s"] == 0.7
-    assert m["psis_r"]["spikes_removed"] == 1 and m["psis_r"]["filled_pct"]["pchip"] == 5.0
-    assert m["psis_r"]["missing_pct"] == 5.5 and m["psis_r"]["filled_pct"]["rigid"] == 0.5
+    # the spike's one-frame gap is shorter than auto_cubic_max_gap_s: the cubic fills it
+    assert m["psis_r"]["spikes_removed"] == 1 and m["psis_r"]["filled_pct"]["pchip"] == 5.5
+    assert m["psis_r"]["missing_pct"] == 5.5 and m["psis_r"]["filled_pct"]["rigid"] == 0.0
     for rec in m.values():
         total = sum(rec["filled_pct"].values()) + rec["left_nan_pct"]
         assert total == pytest.approx(rec["missing_pct"])
@@ -369,6 +372,24 @@ def test_qc_json_is_valid_json_with_provenance(tmp_path: Path, config_path: Path
     assert (df["psis_l_fill"].iloc[10:150] == FILL_NAN).all() and df["psis_l_x"].iloc[10:150].isna().all()
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 3), st.integers(0, 119), st.integers(1, 40)), max_size=8),
+       st.sampled_from(["auto", "linear", "pchip", "rigid"]))
+def test_fill_keeps_measured_samples_and_codes_match(holes: list[tuple[int, int, int]], method: str) -> None:
+    """Whatever the gaps, measured samples are unchanged, code 0 marks them, codes >= 1 are finite, -1 NaN."""
+    pos, names = _cluster(n=120)
+    for j, a, length in holes:
+        pos[a:a + length, j] = np.nan
+    cfg = dataclasses.replace(NO_FILTER, method=method)
+    filled, fill, gaps, too_long = fill_gaps(pos, RATE, names, {"pelvis": names}, cfg)
+    measured = np.isfinite(pos).all(axis=-1)
+    np.testing.assert_array_equal(filled[measured], pos[measured])
+    assert ((fill == FILL_MEASURED) == measured).all()
+    assert np.isfinite(filled[fill > 0]).all() and np.isnan(filled[fill == FILL_NAN]).all()
+    assert sum(g.n_frames for g in gaps) == int((~measured).sum())
+    assert len(too_long) == sum(g.method == "too_long" for g in gaps)
+
+
 def test_fill_codes_are_the_contract() -> None:
     """Fill codes are those of docs/contracts.md."""
     assert (FILL_MEASURED, FILL_LINEAR, FILL_PCHIP, FILL_RIGID, FILL_NAN) == (0, 1, 2, 3, -1)
@@ -391,3 +412,22 @@ def test_real_capture_ingests_and_cleans(tmp_path: Path, shared_data: Path, conf
     df, _ = read_parquet(out)
     coords = [c for c in df.columns if c.endswith(("_x", "_y", "_z"))]
     assert df[coords].notna().all().all()
+
+
+@pytest.mark.realdata
+def test_gap_free_capture_has_no_spikes(tmp_path: Path, shared_data: Path, config_path: Path) -> None:
+    """OpenSim's gap-free markers_walk.trc: no sample is taken for a spike, nothing is filled."""
+    src = shared_data / "opensim-core" / "markers_walk.trc"
+    ingested = tmp_path / "markers_walk.parquet"
+    r = CliRunner().invoke(main, ["ingest", str(src), "-o", str(ingested), "--config", str(config_path)])
+    assert r.exit_code == 0, r.output
+    out = tmp_path / "tracks" / "markers_walk.parquet"
+    r = CliRunner().invoke(main, ["clean", str(ingested), "-o", str(out), "--config", str(config_path)])
+    assert r.exit_code == 0, r.output
+    qc = read_json(out.with_name("markers_walk.qc.json"))
+    assert qc["totals"]["spikes_removed"] == 0 and qc["totals"]["missing_pct"] == 0.0
+    df, _ = read_parquet(out)
+    ingested_df, _ = read_parquet(ingested)
+    # the 6 Hz filter moves markers by millimetres, not more
+    diff = (df["heel_r_z"] - ingested_df["heel_r_z"]).abs().max()
+    assert 0 < diff < 0.01
