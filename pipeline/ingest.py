@@ -200,7 +200,8 @@ def detect_up_axis(
     Returns:
         axis index (0, 1, 2), sign (+1/-1), and the evidence (scores, how the sign was chosen).
     """
-    P = positions_m
+    # a few thousand evenly spaced frames decide as well as all of them (long 480 Hz captures)
+    P = positions_m[:: max(1, positions_m.shape[0] // 5000)]
     seen_per_frame = np.sum(np.isfinite(P[..., 0]), axis=1)
     rows = P[seen_per_frame >= 3] if np.any(seen_per_frame >= 3) else P
     with _pywarn.catch_warnings():
