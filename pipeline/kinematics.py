@@ -24,8 +24,10 @@ from pipeline.human.gait import (
     GaitConfig,
     contact_from_events,
     events_foot_height,
+    events_hybrid,
     events_zeni,
     ground_height,
+    mark_steady,
     standing_start,
     summarise,
     walking_steps,
@@ -130,6 +132,9 @@ def _events(t: Array, markers: Mapping[str, Array], standing: Array, pelvis_orig
             raise TrialUnusable("", "kinematics", f"no heel or toe marker on side {s}: no gait events")
         if method == "zeni" and heel is not None and toe is not None:
             events += events_zeni(t, heel, toe, pelvis_origin, heading, s, cfg)
+        elif method == "hybrid" and heel is not None and toe is not None:
+            events += events_hybrid(t, heel, toe, pelvis_origin, heading, s, cfg,
+                                    standing=standing if standing.any() else None)
         else:
             ev, _ = events_foot_height(t, heel, toe, s, cfg, standing=standing if standing.any() else None)
             events += ev
@@ -188,7 +193,7 @@ def compute_kinematics(df: pd.DataFrame, meta: Mapping[str, Any], cfg: Kinematic
 
     # walking parameters
     mean_heading = nan_median(heading, axis=0)
-    steps = walking_steps(t, events, soles, unit(np.asarray(mean_heading)))
+    steps = mark_steady(walking_steps(t, events, soles, unit(np.asarray(mean_heading))), cfg.gait.steady_tolerance)
     summary, spread = summarise(steps)
     body = body_geometry({f"{j}_{s}": centres[f"{j}_{s}"] for j in JOINTS for s in SIDES},
                          stance=(contacts["l"] & contacts["r"]) | standing, floor_z_m=cfg.floor_z_m)
@@ -266,7 +271,7 @@ def compute_kinematics(df: pd.DataFrame, meta: Mapping[str, Any], cfg: Kinematic
         spread=spread,
         trust=trust,
         quality=quality,
-        n_steps={"l": n_side["l"], "r": n_side["r"]},
+        n_steps={"l": n_side["l"], "r": n_side["r"], "steady": sum(1 for st in steps if st.steady)},
         median_step_speed_mps=summary.get("median_step_speed_mps"),
         config=dataclasses.asdict(cfg),
     )

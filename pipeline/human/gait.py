@@ -21,6 +21,7 @@ single and double support over that gait cycle and the duty ratio tS/tD.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +30,7 @@ from scipy.signal import find_peaks
 from pipeline.config import param
 from pipeline.human.body import Array, nan_median
 
-EVENT_METHODS = ("foot_height", "zeni")
+EVENT_METHODS = ("foot_height", "zeni", "hybrid")
 KINDS = ("heel_strike", "toe_off")
 
 
@@ -37,12 +38,17 @@ KINDS = ("heel_strike", "toe_off")
 class GaitConfig:
     """Gait-event detection and walking parameters (``[kinematics.gait]``)."""
 
-    event_method: str = param("foot_height", choices=EVENT_METHODS,
-                              doc="foot_height (the paper's eq. 6) or zeni (Zeni et al. 2008)")
+    event_method: str = param("hybrid", choices=EVENT_METHODS,
+                              doc="foot_height (the paper's eq. 6), zeni (Zeni et al. 2008), or hybrid (landing "
+                                  "by the heel's arrival at its stance height, lift-off by Zeni)")
     delta1_m: float = param(0.02, unit="m", min=0.001, max=0.2,
                             doc="eq. (6): a shoe marker within this height of its ground height is on the ground")
     delta2_m: float = param(0.05, unit="m", min=0.0, max=2.0,
                             doc="two ground contacts are separate steps when the foot moved more than this forward")
+    landing_delta_m: float = param(0.001, unit="m", min=0.0, max=0.05,
+                                   doc="hybrid: landing when the heel is within this of its stance height")
+    match_window_s: float = param(0.3, unit="s", min=0.0, max=2.0,
+                                  doc="hybrid: a Zeni lift-off replaces the paper's rule's within this time")
     ground_percentile: float = param(5.0, min=0.0, max=50.0,
                                      doc="ground height of a shoe marker when the trial has no standing start [%]")
     min_contact_s: float = param(0.08, unit="s", min=0.0, max=2.0, doc="shorter ground contacts are ignored")
@@ -52,6 +58,8 @@ class GaitConfig:
     standing_speed_mps: float = param(0.03, unit="m/s", min=0.0, max=0.5,
                                       doc="the pelvis and both feet slower than this = standing")
     min_standing_s: float = param(0.3, unit="s", min=0.0, max=10.0, doc="shortest standing calibration")
+    steady_tolerance: float = param(0.1, min=0.0, max=1.0,
+                                    doc="steady steps: length and stride time within this fraction of the medians")
     min_steps: int = param(3, min=1, max=100,
                            doc="fewer complete steps (swings with a stride time), both feet together -> not trusted")
 
@@ -204,6 +212,59 @@ def events_zeni(
     return sorted(out, key=lambda e: e.time_s)
 
 
+def refine_landings(t: Array, heel_z: Array, contact: Array, delta_m: float, search_s: float = 0.4) -> list[float]:
+    """Landing times [s]: when the heel comes within ``delta_m`` of *this stance's* lowest heel height.
+
+    ``contact`` (the paper's rule) gives the stances; the heel's own minimum over each stance (and
+    ``search_s`` before it) is its ground height there, so a floor that is not level, a marker that sits
+    lower in one stance or a slow final approach of the heel do not shift the event as much as a fixed
+    band does.
+    """
+    rate = 1.0 / float(np.median(np.diff(t)))
+    out = []
+    for a, b in _runs(contact):
+        if a == 0:
+            continue
+        a0 = max(0, a - int(search_s * rate))
+        seg = heel_z[a0:b]
+        if not np.isfinite(seg).any():
+            out.append(float(t[a]))
+            continue
+        i = a0 + int(np.nanargmin(seg))
+        f = heel_z - heel_z[i] - delta_m
+        j = i
+        while j > a0 and not f[j] > 0:
+            j -= 1
+        out.append(_crossing(t, -f, j, j + 1) if f[j] > 0 else float(t[a]))
+    return out
+
+
+def events_hybrid(
+    t: Array,
+    heel: Array,
+    toe: Array,
+    pelvis_origin: Array,
+    heading: Array,
+    side: str,
+    cfg: GaitConfig,
+    *,
+    standing: Array | None = None,
+) -> list[Event]:
+    """Landings by the heel's arrival at its stance height (:func:`refine_landings`), lift-offs by Zeni's
+    toe rule; the paper's rule (6) finds the stances both are matched to."""
+    coarse, contact = events_foot_height(t, heel, toe, side, cfg, standing=standing)
+    landings = refine_landings(t, heel[:, 2], contact, cfg.landing_delta_m)
+    zeni_offs = [e.time_s for e in events_zeni(t, heel, toe, pelvis_origin, heading, side, cfg)
+                 if e.kind == "toe_off"]
+    out = [Event(side, "heel_strike", x) for x in landings]
+    for e in coarse:
+        if e.kind != "toe_off":
+            continue
+        near = [z for z in zeni_offs if abs(z - e.time_s) < cfg.match_window_s]
+        out.append(Event(side, "toe_off", min(near, key=lambda z: abs(z - e.time_s)) if near else e.time_s))
+    return sorted(out, key=lambda e: e.time_s)
+
+
 def contact_from_events(t: Array, events: Sequence[Event], side: str) -> Array:
     """``(N,)`` bool: on the ground from each heel strike to the next toe off (and before the first
     toe off when the trial starts in stance)."""
@@ -264,6 +325,7 @@ class Step:
     single_support_s: float
     double_support_s: float
     duty_ratio: float
+    steady: bool = True
 
     def as_dict(self) -> dict[str, object]:
         return dict(self.__dict__)
@@ -326,14 +388,32 @@ SUMMARY_KEYS = ("step_length_m", "step_height_m", "stride_time_s", "single_suppo
                 "duty_ratio")
 
 
+def mark_steady(steps: Sequence[Step], tolerance: float) -> list[Step]:
+    """Flag the steps of steady walking: step length and stride time within ``tolerance`` (relative) of
+    the trial's medians (the steps that start from and end in standing are not)."""
+    full = [s for s in steps if np.isfinite(s.stride_time_s)]
+    if not full:
+        return list(steps)
+    ml = float(np.median([s.step_length_m for s in full]))
+    mt = float(np.median([s.stride_time_s for s in full]))
+    out = []
+    for s in steps:
+        ok = (np.isfinite(s.stride_time_s) and abs(s.step_length_m - ml) <= tolerance * abs(ml)
+              and abs(s.stride_time_s - mt) <= tolerance * mt)
+        out.append(dataclasses.replace(s, steady=bool(ok)))
+    return out
+
+
 def summarise(steps: Sequence[Step]) -> tuple[dict[str, float], dict[str, float]]:
-    """Trial summary (median over steps) and spread (IQR) of each parameter.
+    """Trial summary (median over the steady steps, all steps if none is) and spread (IQR) of each parameter.
 
     ``speed_mps`` = median step length / median stride time (so speed = step length x step frequency
     holds exactly for the summary); ``cadence_steps_per_min`` = 120 / stride time.
     """
     summary: dict[str, float] = {}
     spread: dict[str, float] = {}
+    steady = [s for s in steps if s.steady and np.isfinite(s.stride_time_s)]
+    steps = steady or list(steps)
     for key in (*SUMMARY_KEYS, "speed_mps"):
         vals = np.array([getattr(s, key) for s in steps], float)
         vals = vals[np.isfinite(vals)]
