@@ -376,11 +376,20 @@ def ingest_capture(raw: RawCapture, marker_set: MarkerSet | None, cfg: IngestCon
     if not names:
         raise InputError(raw.path, "the marker set drops every marker of the capture")
     P = raw.positions[:, keep, :].astype(float) * scale
+    if marker_set is not None and marker_set.label_kind == "led_id" and raw.label_kind == "led_id":
+        # an LED layout is fixed: LEDs the logger did not write are kept as all-NaN columns, so every
+        # capture of one layout has the same columns
+        absent = [e for e in marker_set.entries if e.name not in names]
+        if absent:
+            warnings.append(f"{len(absent)} LED(s) of marker set {marker_set.name} absent from the file, kept as "
+                            "all-NaN columns: " + ", ".join(f"{e.name} ({'/'.join(e.labels)})" for e in absent))
+            names = names + [e.name for e in absent]
+            P = np.concatenate([P, np.full((P.shape[0], len(absent), 3), np.nan)], axis=1)
 
     seen = np.isfinite(P[..., 0])
     if not seen.any():
         raise InputError(raw.path, "no marker is ever seen: every sample is not seen (cond <= 0, 0 0 0, NaN or Inf)")
-    never = [names[i] for i in np.flatnonzero(~seen.any(axis=0))]
+    never = [names[i] for i in np.flatnonzero(~seen.any(axis=0)) if i < len(keep)]
     if never:
         warnings.append(f"{len(never)} marker(s) never seen, kept as all-NaN columns: {', '.join(never)}")
 
@@ -455,7 +464,7 @@ def ingest_capture(raw: RawCapture, marker_set: MarkerSet | None, cfg: IngestCon
         "source_file": raw.path.replace("\\", "/").rsplit("/", 1)[-1],
         "source_format": raw.source_format,
         "source_units": unit,
-        "source_labels": {n: raw.labels[keep[names.index(n)]] for n in ordered},
+        "source_labels": {n: raw.labels[keep[names.index(n)]] for n in ordered if names.index(n) < len(keep)},
         "n_dropped_labels": dropped,
         "marker_set": marker_set.name if marker_set is not None else None,
         "marker_set_choice": set_choice or {},

@@ -305,3 +305,14 @@ def test_cli_uneven_unix_timestamps_are_resampled(tmp_path: Path) -> None:
     np.testing.assert_allclose(np.diff(df["time_s"]), 1.0 / meta["rate_hz"], rtol=1e-9)
     assert df["sacrum_x"].isna().sum() >= 1  # the dropped frame is a gap, not bridged
     assert df["sacrum_x"].isna().mean() < 0.02
+
+
+def test_absent_leds_of_the_layout_become_nan_columns() -> None:
+    """LEDs of the detected layout that the file lacks are all-NaN columns, with a warning."""
+    world = walker(n=80)
+    raw = _raw(np.delete(world, 4, axis=1), PS_FROM_WORLD, up_axis="+y")
+    raw.labels = tuple(str(i) for i in range(21) if i != 4)
+    res = ingest_capture(raw, load_marker_set("phasespace_gorobot"), IngestConfig())
+    assert res.frame["sacrum_x"].isna().all() and res.frame["asis_l_x"].notna().all()
+    assert res.meta["markers"][:5] == ["asis_l", "asis_r", "psis_l", "psis_r", "sacrum"]
+    assert any("absent from the file" in w and "sacrum (4)" in w for w in res.meta["warnings"])
