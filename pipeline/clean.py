@@ -181,7 +181,7 @@ def _jump_blocks(t: FloatArray, p: FloatArray, vmax: float, max_block_s: float, 
                 i = back + 1
                 continue
             gone = lost[lost >= a]
-            if gone.size and abs(tt[gone[0]] - tt[a]) <= max_block_s + 1e-12 and not speed[a - 1] <= vmax:
+            if gone.size and abs(tt[gone[0]] - tt[a]) <= max_block_s + 1e-12:
                 mark[a:gone[0] + 1] = True
             i += 1
         out |= mark[order]
