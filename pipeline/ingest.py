@@ -255,7 +255,7 @@ def rot_z(angle_rad: float) -> np.ndarray:
 def pelvis_track(positions: np.ndarray, names: list[str]) -> tuple[np.ndarray, str]:
     """(N, 3) per-frame centroid of the pelvis markers (all markers when there are none), and which."""
     idx = [i for i, n in enumerate(names) if n in PELVIS_MARKERS]
-    which = "pelvis markers"
+    which = "the pelvis markers"
     if not idx:
         idx = list(range(len(names)))
         which = "all markers (no pelvis markers)"
@@ -427,7 +427,7 @@ def ingest_capture(raw: RawCapture, marker_set: MarkerSet | None, cfg: IngestCon
                         "taken from the centroid of all markers; later stages need the pelvis")
     heading, travel = walking_heading(track, min_travel_m=cfg.heading_min_travel_m)
     if heading is None:
-        warnings.append(f"the centroid of the {track_from} travels only {travel:.2f} m: walking direction not estimated, "
+        warnings.append(f"the centroid of {track_from} travels only {travel:.2f} m: walking direction not estimated, "
                         "heading left at 0")
         heading = 0.0
     R = rot_z(-heading) @ A
