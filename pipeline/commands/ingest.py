@@ -63,9 +63,10 @@ def choose_marker_set(raw: RawCapture, name: str | None, cfg: IngestConfig, fold
     det = detect_marker_set(raw.labels, raw.label_kind, load_all(folder),
                             min_canonical=cfg.detect_min_canonical, min_led_fraction=cfg.detect_min_led_fraction)
     if det.marker_set is None:
-        notes.append("no marker set matches the labels "
-                      f"(best: {max(det.scores.items(), key=lambda kv: kv[1], default=('none', 0))[0]}); "
-                      "markers keep their sanitised source names (use --marker-set to choose one)")
+        best, score = max(det.scores.items(), key=lambda kv: kv[1], default=("none", 0))
+        notes.append(f"no marker set matches the labels (best: {best}, {score} canonical names; "
+                     f"{cfg.detect_min_canonical} needed, LED-id sets must also match the LED layout): "
+                     "markers keep their sanitised source names (use --marker-set to choose one)")
     return det.marker_set, {"method": "detected", "canonical_found": det.n_canonical, "scores": det.scores}, notes
 
 
