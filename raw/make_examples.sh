@@ -5,6 +5,7 @@
 # Usage: raw/make_examples.sh            (from anywhere; uses .venv/bin/walklib unless WALKLIB is set)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+mkdir -p raw/follow
 WALKLIB=${WALKLIB:-.venv/bin/walklib}
 synth() { "$WALKLIB" synth "$@"; }
 
@@ -25,11 +26,14 @@ synth -o raw/p180_v110.csv.gz --height-m 1.80 --speed-mps 1.10 --rate-hz 240 --s
 synth -o raw/p158_v130.csv.gz --height-m 1.58 --speed-mps 1.30 --rate-hz 240 --seed 9 --occlusion medium --heading-deg 120
 
 # --- follow captures (raw/follow/): make follow streams each to the simulated robot -----------------------
-# the paper's follow trials: 1.75 m, 200 mm, 7.20 s (~100 m/h); 1.78 m, 200 mm, 8.18 s (~88 m/h)
-synth -o raw/follow/p175_follow.csv.gz --height-m 1.75 --speed-mps 0.027778 --step-length-m 0.2 --rate-hz 480 --seed 1175 --occlusion low
-synth -o raw/follow/p178_follow.csv.gz --height-m 1.78 --speed-mps 0.024450 --step-length-m 0.2 --rate-hz 480 --seed 1178 --occlusion low --first-swing l
+# the paper's follow trials: 1.75 m, 200 mm, 7.20 s (~100 m/h); 1.78 m, 200 mm, 8.18 s (~88 m/h). These are the
+# library's own p175_paper / p178_paper captures (symbolic links), as in the paper, where the followed men were
+# also sampled into the library; it keeps raw/ small (the 480 Hz paper captures are ~4.5 MB each).
+for t in p175_paper p178_paper; do
+  for ext in csv.gz truth.parquet truth.json; do ln -sfn "../$t.$ext" "raw/follow/$t.$ext"; done
+done
 # speed changes inside the robot's range: slow, faster, slow, stop
-synth -o raw/follow/p175_speedchange.csv.gz --height-m 1.75 --speed-mps 0.05 --speed-profile "16:0.15,28:0.05,42:0" --rate-hz 240 --seed 2175 --occlusion low
-synth -o raw/follow/p168_speedchange.csv.gz --height-m 1.68 --speed-mps 0.08 --speed-profile "12:0.25,22:0.10,34:0" --rate-hz 240 --seed 2168 --occlusion low --heading-deg 45
+synth -o raw/follow/p175_speedchange.csv.gz --height-m 1.75 --speed-mps 0.05 --speed-profile "16:0.15,28:0.05,42:0" --rate-hz 120 --seed 2175 --occlusion low
+synth -o raw/follow/p168_speedchange.csv.gz --height-m 1.68 --speed-mps 0.08 --speed-profile "12:0.25,22:0.10,34:0" --rate-hz 120 --seed 2168 --occlusion low --heading-deg 45
 # where the paper never went: a person at about 0.2 m/s, near the top of the library's range
-synth -o raw/follow/p180_v020.csv.gz --height-m 1.80 --speed-mps 0.20 --rate-hz 480 --seed 2180 --occlusion low
+synth -o raw/follow/p180_v020.csv.gz --height-m 1.80 --speed-mps 0.20 --rate-hz 240 --seed 2180 --occlusion low

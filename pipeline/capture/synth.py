@@ -93,6 +93,8 @@ class SynthConfig:
     stride_exponent: float = param(0.5, min=0.2, max=1.0, doc="Grieve's square-root relation")
     swing_time_intercept_s: float = param(0.255, unit="s", min=0.1, max=1.0, doc="T_sw = a + b T: a")
     swing_time_slope: float = param(0.15, min=0.0, max=0.5, doc="T_sw = a + b T: b")
+    foothold_stance_fraction: float = param(0.4, min=0.2, max=0.8,
+                                            doc="the pelvis is over the foothold at this fraction of the stance")
     max_swing_fraction: float = param(0.85, min=0.3, max=0.95,
                                       doc="a swing ends before this fraction of the time to the next lift-off")
     step_width_ratio: float = param(0.065, min=0.02, max=0.2, doc="ankle centre spacing / body height")
@@ -101,9 +103,9 @@ class SynthConfig:
     clearance_per_stride: float = param(0.04, min=0.0, max=0.2, doc="swing clearance / leg per unit stride/leg")
     heel_strike_pitch_deg: float = param(13.0, unit="deg", min=0.0, max=30.0,
                                          doc="foot pitch at heel strike per unit stride/leg (toes up)")
-    toe_off_pitch_deg: float = param(20.0, unit="deg", min=0.0, max=40.0,
+    toe_off_pitch_deg: float = param(35.0, unit="deg", min=0.0, max=40.0,
                                      doc="foot pitch at toe-off per unit stride/leg (heel up)")
-    max_foot_pitch_deg: float = param(35.0, unit="deg", min=0.0, max=60.0, doc="cap of both foot pitches")
+    max_foot_pitch_deg: float = param(50.0, unit="deg", min=0.0, max=60.0, doc="cap of both foot pitches")
     heel_rise_fraction: float = param(0.35, min=0.05, max=0.6, doc="toe rocker: fraction of the stance")
     loading_fraction: float = param(0.15, min=0.02, max=0.4, doc="heel rocker: fraction of the stance")
     lateral_shift_slow: float = param(0.9, min=0.0, max=1.0,
@@ -114,7 +116,7 @@ class SynthConfig:
     pelvis_pitch_deg: float = param(1.0, unit="deg", min=0.0, max=10.0, doc="pelvis pitch amplitude per unit stride/leg")
     knee_min_deg: float = param(3.0, unit="deg", min=0.5, max=20.0, doc="least knee flexion (sets the pelvis height)")
     knee_min_fast_deg: float = param(5.0, unit="deg", min=0.0, max=20.0, doc="added at free walking speed")
-    pelvis_smooth_s: float = param(0.08, unit="s", min=0.005, max=1.0, doc="half-width of the pelvis-height smoothing")
+    pelvis_smooth_s: float = param(0.05, unit="s", min=0.005, max=1.0, doc="half-width of the pelvis-height smoothing")
     led_base_m: float = param(0.01, unit="m", min=0.0, max=0.05, doc="LED and mount: distance from the skin")
     plan_rate_hz: float = param(2000.0, unit="Hz", min=200.0, max=20000.0, doc="internal grid of the step planner")
 
@@ -438,7 +440,7 @@ def plan_walk(cfg: SynthConfig, body: Body, profile: list[tuple[float, float]]) 
     x_to = np.empty(n_lo)
     for k in range(n_lo):
         if k + 2 < n_lo:
-            t_mid = 0.5 * (t_hs[k] + t_lo[k + 2])
+            t_mid = t_hs[k] + cfg.foothold_stance_fraction * (t_lo[k + 2] - t_hs[k])
             x_to[k] = float(np.interp(t_mid, t, x))
         else:
             x_to[k] = x_end
@@ -488,7 +490,7 @@ def _foot_timing(plan: Plan, cfg: SynthConfig, body: Body, gait: Gait) -> None:
             if i == 0 or i + 1 >= len(sws):
                 continue
             # stride length = pelvis travel between the mid-stances that placed both footholds
-            t0 = 0.5 * (sws[i - 1].t_hs + sw.t_lo)
+            t0 = sws[i - 1].t_hs + cfg.foothold_stance_fraction * (sw.t_lo - sws[i - 1].t_hs)
             sel = (t >= t0 - 1e-9) & (t <= sws[i + 1].t_lo + 1e-9)
             if sel.any() and tgt[sel].min() > 0 and np.allclose(v[sel], tgt[sel], rtol=1e-6, atol=1e-9) \
                     and np.ptp(tgt[sel]) == 0:
