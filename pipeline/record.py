@@ -435,11 +435,15 @@ def sole_positions(tree: Any, robot: RobotFiles, angles: Mapping[str, np.ndarray
 
 
 def base_positions(sample: pd.DataFrame, soles_in_base: Mapping[str, np.ndarray]) -> np.ndarray | None:
-    """(N, 3) base position [m] in the world that puts the supporting sole(s) on the planned sole(s).
+    """(N, 3) base position [m] in the world: the sample's planned ``pelvis_*_m`` when it has them, else
+    the position that puts the supporting sole(s) on the planned sole(s).
 
     The trunk is taken upright (the plan keeps it so); in double support the mean of both feet's
-    estimates is used. None when the sample has no planned soles or the robot no sole frames.
+    estimates is used. None when the sample has neither pelvis nor soles, or the robot no sole frames.
     """
+    if all(f"pelvis_{a}_m" in sample for a in "xyz"):
+        # the retarget stage plans the base itself (pelvis = the base link's origin)
+        return sample[[f"pelvis_{a}_m" for a in "xyz"]].to_numpy(dtype=float)
     est = {}
     for s in SIDES:
         cols = [f"sole_{s}_{a}_m" for a in "xyz"]

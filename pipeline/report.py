@@ -42,8 +42,8 @@ WALK_KEYS = (  # (person key in the kinematics JSON, robot key in the sample's p
     ("stride_time_s", "period_s", "period [s]"),
     ("speed_mps", "speed_mps", "speed [m/s]"),
     ("cadence_steps_per_min", None, "cadence [steps/min]"),
-    ("single_support_s", None, "single support [s]"),
-    ("double_support_s", None, "double support [s]"),
+    ("single_support_s", "single_support_s", "single support [s]"),
+    ("double_support_s", "double_support_s", "double support [s]"),
     ("duty_ratio", "duty_ratio", "duty ratio tS/tD"),
 )
 BODY_KEYS = ("height_m", "leg_length_m", "thigh_length_m", "shank_length_m", "ankle_height_m", "hip_spacing_m",
@@ -130,6 +130,13 @@ def num(value: Any, src: str, *, scale: float = 1.0) -> str:
     shown = fmt_number(float(value) * scale)
     extra = f' data-scale="{scale:g}"' if scale != 1.0 else ""
     return f'<td class="num" data-src="{esc(src)}"{extra}>{shown}</td>'
+
+
+def num_at(mapping: Mapping[str, Any] | None, key: str, src: str, *, scale: float = 1.0) -> str:
+    """``num(mapping[key])`` when the key is there; a plain "-" (no source) when it is not."""
+    if not isinstance(mapping, Mapping) or key not in mapping:
+        return text_cell("-")
+    return num(mapping[key], src, scale=scale)
 
 
 def num_span(value: Any, src: str, *, scale: float = 1.0) -> str:
@@ -276,6 +283,28 @@ def gait_window(summary: Mapping[str, Any] | None, time_s: np.ndarray | None, *,
     return best
 
 
+def scaled_chains(kin: pd.DataFrame, scaling: Mapping[str, Any] | None) -> list[np.ndarray] | None:
+    """The person's hip-knee-ankle-sole chains scaled as the retarget stage scaled them (PAPER 3.1)."""
+    from pipeline.plots import human_chains
+
+    if not isinstance(scaling, Mapping) or not isinstance(scaling.get("ratios"), Mapping):
+        return None
+    r = scaling["ratios"]
+    try:
+        k_hip = np.array([float(r[f"k_hip_{d}"]) for d in ("forward", "lateral", "vertical")])
+        k_ankle = np.array([float(r[f"k_ankle_{d}"]) for d in ("forward", "lateral", "vertical")])
+    except (KeyError, TypeError, ValueError):
+        return None
+    origin = np.asarray(scaling.get("origin_m", (0.0, 0.0, 0.0)), dtype=float)
+    ks = np.stack([k_hip, 0.5 * (k_hip + k_ankle), k_ankle, k_ankle])  # hip, knee, ankle, sole
+    out = []
+    for ch in human_chains(kin):
+        if ch.shape[1] != 4:
+            return None
+        out.append((ch - origin) * ks[None])
+    return out
+
+
 def steady_start(sample: pd.DataFrame) -> float | None:
     """Time [s] of the sample's first steady row (None without phases or a steady part)."""
     if "phase" not in sample:
@@ -394,13 +423,12 @@ def trial_page(tid: str, layout: Layout, cfg: ReportConfig, written: Written) ->
                 gaps_cell = num(rec["n_gaps"], f"{src}#{p}/n_gaps")
             elif tracks is not None and f"{m}_fill" in tracks[0]:
                 gaps_cell = num(fill_runs(tracks[0][f"{m}_fill"].to_numpy()), f"{tr_src}#gaps/{m}")
-            rows.append([text_cell(m), gaps_cell, num(rec.get("missing_pct"), f"{src}#{p}/missing_pct")]
-                        + [num(filled.get(k, 0.0) if filled else None, f"{src}#{p}/filled_pct/{k}")
-                           for k in ("linear", "pchip", "rigid")]
+            rows.append([text_cell(m), gaps_cell, num_at(rec, "missing_pct", f"{src}#{p}/missing_pct")]
+                        + [num_at(filled, k, f"{src}#{p}/filled_pct/{k}") for k in ("linear", "pchip", "rigid")]
                         + [text_cell(", ".join(methods) or "-"),
-                           num(rec.get("longest_gap_s"), f"{src}#{p}/longest_gap_s"),
-                           num(rec.get("left_nan_pct"), f"{src}#{p}/left_nan_pct"),
-                           num(rec.get("spikes_removed"), f"{src}#{p}/spikes_removed")])
+                           num_at(rec, "longest_gap_s", f"{src}#{p}/longest_gap_s"),
+                           num_at(rec, "left_nan_pct", f"{src}#{p}/left_nan_pct"),
+                           num_at(rec, "spikes_removed", f"{src}#{p}/spikes_removed")])
         body.append(table(["marker", "gaps", "missing %", "filled linear %", "filled pchip %", "filled rigid %",
                            "method", "longest gap [s]", "left NaN %", "spikes removed"], rows))
         totals = {k: v for k, v in qc.items() if _is_number(v)}
@@ -454,10 +482,10 @@ def trial_page(tid: str, layout: Layout, cfg: ReportConfig, written: Written) ->
         for hk, rk, label in WALK_KEYS:
             t = trust.get(hk, "")
             rows.append([text_cell(label),
-                         num((kj or {}).get(hk), f"{ksrc}#/{hk}") if kj is not None else text_cell("-"),
+                         num_at(kj, hk, f"{ksrc}#/{hk}"),
                          num(spread.get(hk), f"{ksrc}#/spread/{hk}") if hk in spread else text_cell(""),
                          text_cell("yes" if t is True else (t or "")),
-                         num(params.get(rk), f"{ssrc}#meta/params/{rk}") if rk and sample is not None else text_cell("-")])
+                         num_at(params, rk, f"{ssrc}#meta/params/{rk}") if rk and sample is not None else text_cell("-")])
         body.append(table(["parameter", "person", "spread", "trusted", "robot sample"], rows))
         if sample is None:
             body.append(missing("the robot sample", ssrc, a.why("sample")))
@@ -481,12 +509,16 @@ def trial_page(tid: str, layout: Layout, cfg: ReportConfig, written: Written) ->
         body.append(missing("the kinematics (joint centres)", layout.rel(a.path("kinematics")), a.why("kinematics")))
     else:
         png = fig_dir / "fig6_sticks.png"
+        scaled = scaled_chains(kin[0], smeta.get("scaling")) if sample else None
         _save(plots.stick_figures(kin[0], chains, robot_time_s=sample[0]["time_s"].to_numpy() if chains else None,
+                                  scaled_chains=scaled,
                                   human_period_s=hp, robot_period_s=rp, n_figures=cfg.stick_figures, width_in=w,
                                   human_window_s=window, robot_steady_start_s=steady_start(sample[0]) if sample else None),
               png, cfg, written)
         body.append(image(page_dir, png, "Fig. 6", "Sagittal stick figures over one gait cycle: the person's joint "
-                          "centres, and the robot's (URDF forward kinematics of the sample, soles on the plan)."))
+                          "centres; the same scaled by the sample's k_ij about its origin (hip ratios on the hips, "
+                          "ankle ratios on ankles and soles, their mean on the knees); and the robot's (URDF forward "
+                          "kinematics of the sample on its planned pelvis)."))
         if sample is None:
             body.append(missing("the robot sample (after scaling)", layout.rel(a.path("sample")), a.why("sample")))
         elif chains is None:
@@ -510,23 +542,7 @@ def trial_page(tid: str, layout: Layout, cfg: ReportConfig, written: Written) ->
         body.append(missing("the fit comparison (sample metadata fit)", layout.rel(a.path("sample")),
                             a.why("sample") if sample is None else "has no fit"))
     else:
-        ssrc = layout.rel(a.path("sample"))
-        fams: list[str] = []
-        for rec_ in fit.values():
-            if isinstance(rec_, Mapping):
-                fams += [f for f, v in rec_.items() if isinstance(v, Mapping) and f not in fams]
-        rows = []
-        for j, rec_ in fit.items():
-            if not isinstance(rec_, Mapping):
-                continue
-            cells = [text_cell(j)]
-            for f in fams:
-                st = rec_.get(f) if isinstance(rec_.get(f), Mapping) else {}
-                cells += [num(st.get(q), f"{ssrc}#meta/fit/{j}/{f}/{q}") for q in ("sse", "r2", "rmse")]
-            cells.append(text_cell(rec_.get("chosen", "")))
-            rows.append(cells)
-        header = ["joint"] + [f"{f} {q}" for f in fams for q in ("SSE", "R²", "RMSE")] + ["chosen"]
-        body.append(table(header, rows))
+        body.append(fit_table(fit, layout.rel(a.path("sample")), joint_order=list(sample[0].columns)))
 
     # --- the sample's plan and its verification
     body.append("<h2>Robot sample and its verification</h2>")
@@ -546,6 +562,53 @@ def trial_page(tid: str, layout: Layout, cfg: ReportConfig, written: Written) ->
 
     text = page(f"Trial {tid}", "\n".join(body), page_dir=page_dir, index=layout.out / "index.html")
     _write_page(out, text, written)
+    return out
+
+
+def fit_table(fit: Mapping[str, Any], src: str, *, joint_order: Sequence[str] = ()) -> str:
+    """The fit comparison (PAPER 3.4): SSE, R^2, RMSE per joint and family, the overall summary, the choice.
+
+    Reads ``fit.table.<joint>.<family>`` (+ ``fit.summary.<family>``, ``chosen``, ``stored``,
+    ``fallback_reason``) or the flat ``fit.<joint>.<family>`` layout.
+    """
+    per_joint = fit.get("table") if isinstance(fit.get("table"), Mapping) else fit
+    base = "meta/fit/table" if "table" in fit and isinstance(fit["table"], Mapping) else "meta/fit"
+    joints = [j for j, v in per_joint.items() if isinstance(v, Mapping)
+              and any(isinstance(x, Mapping) for x in v.values())]
+    order = {c: i for i, c in enumerate(joint_order)}
+    joints.sort(key=lambda j: (order.get(j, len(order)), j))
+    fams: list[str] = []
+    for j in joints:
+        fams += [f for f, v in per_joint[j].items() if isinstance(v, Mapping) and f not in fams]
+    chosen = fit.get("chosen")
+    rows = []
+    for j in joints:
+        rec_ = per_joint[j]
+        cells = [text_cell(j)]
+        for f in fams:
+            st = rec_.get(f) if isinstance(rec_.get(f), Mapping) else {}
+            cells += [num(st.get(q), f"{src}#{base}/{j}/{f}/{q}") for q in ("sse", "r2", "rmse")]
+        cells.append(text_cell(rec_.get("chosen", chosen or "")))
+        rows.append(cells)
+    summary = fit.get("summary") if isinstance(fit.get("summary"), Mapping) else None
+    if summary:
+        cells = ["<td><b>all joints</b></td>"]
+        for f in fams:
+            st = summary.get(f) if isinstance(summary.get(f), Mapping) else {}
+            cells += [num(st.get(q), f"{src}#meta/fit/summary/{f}/{q}") for q in ("sse", "r2", "rmse")]
+        cells.append(text_cell(chosen or ""))
+        rows.append(cells)
+    header = ["joint"] + [f"{f} {q}" for f in fams for q in ("SSE", "R²", "RMSE [rad]")] + ["chosen"]
+    out = table(header, rows)
+    notes = []
+    if _is_number(fit.get("n_terms")):
+        notes.append(f"terms per fit: {num_span(fit['n_terms'], f'{src}#meta/fit/n_terms')}")
+    if fit.get("stored"):
+        notes.append(f"stored trajectory: {esc(fit['stored'])}")
+    if fit.get("fallback_reason"):
+        notes.append(f"why: {esc(fit['fallback_reason'])}")
+    if notes:
+        out += "<p>" + "; ".join(notes) + "</p>\n"
     return out
 
 

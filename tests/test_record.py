@@ -121,6 +121,16 @@ def test_base_puts_support_sole_on_plan(tree: dict[str, Path]) -> None:
         np.testing.assert_allclose(base[rows] + soles[side][rows], planned, atol=1e-9)
 
 
+def test_base_follows_planned_pelvis(tree: dict[str, Path]) -> None:
+    """When the sample plans its pelvis (pelvis_*_m), the base is exactly that."""
+    sample, _ = read_parquet(tree["sample"])
+    for i, a in enumerate("xyz"):
+        sample[f"pelvis_{a}_m"] = 0.3 * i + sample["time_s"]
+    base = record.base_positions(sample, {})
+    assert base is not None
+    np.testing.assert_array_equal(base, sample[["pelvis_x_m", "pelvis_y_m", "pelvis_z_m"]].to_numpy())
+
+
 def test_support_polygon_covers_feet() -> None:
     """Single support gives the foot's rectangle; double support the hull of both feet."""
     import pandas as pd

@@ -127,7 +127,7 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, report.Writte
     layout = report.Layout(out=root / "reports", processed=root / "processed", follow=root / "reports" / "follow",
                            recordings=root / "reports" / "recordings", robots=root / "robots",
                            config=root / "pipeline.toml", root=root)
-    return root, report.write_reports(layout, report.ReportConfig())
+    return root, report.write_reports(layout, report.ReportConfig(dpi=50))
 
 
 def test_every_page_is_written(built: tuple[Path, report.Written]) -> None:
@@ -168,7 +168,8 @@ def test_trial_page_content(built: tuple[Path, report.Written]) -> None:
     by_src = {a["data-src"]: t for a, t in page.cells if "data-src" in a}
     assert by_src["processed/tracks/demo.parquet#gaps/knee_lat_r"] == "2"  # one linear fill, one NaN run
     assert by_src["processed/tracks/demo.parquet#gaps/hip_l"] == "1"
-    assert by_src["processed/samples/demo.parquet#meta/fit/hip_pitch_l/sines/r2"] == "0.99"
+    assert by_src["processed/samples/demo.parquet#meta/fit/table/hip_pitch_l/sines/r2"] == "0.99"
+    assert by_src["processed/samples/demo.parquet#meta/fit/summary/gaussian/sse"] == "2.4"
     assert by_src["processed/kinematics/demo.json#/speed_mps"] == "0.8"
 
 
@@ -208,12 +209,17 @@ def test_pages_say_what_is_missing(tmp_path: Path) -> None:
 
 
 def test_cli_report(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """`walklib report -o reports` writes reports/index.html linking the trial, library and follow pages."""
+    """`walklib report -o reports` writes reports/index.html linking the trial, library and follow pages;
+    an unreadable artefact is named as such on its page."""
     build_tree(tmp_path, follow=True)
-    mini_robot(tmp_path / "robots")
+    for sub in ("ingested", "tracks", "kinematics", "samples"):  # keep the test light: few figures
+        shutil.rmtree(tmp_path / "processed" / sub)
     (tmp_path / "processed" / "verified" / "demo.json").write_text("{not json")
     monkeypatch.chdir(tmp_path)
-    res = CliRunner().invoke(main, ["report", "-o", "reports", "--robots", "robots", "--config", str(CONFIG)])
+    cfg = tmp_path / "pipeline.toml"
+    cfg.write_text(CONFIG.read_text().replace("\ndpi = 110 ", "\ndpi = 40 "))
+    assert "dpi = 40" in cfg.read_text()
+    res = CliRunner().invoke(main, ["report", "-o", "reports", "--robots", "robots", "--config", str(cfg)])
     assert res.exit_code == 0, res.output
     index = _parse(tmp_path / "reports" / "index.html")
     assert {"trials/demo.html", "library.html", "following/f1.html"} <= set(index.links)

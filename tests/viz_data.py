@@ -145,12 +145,17 @@ def build_tree(root: Path, *, trial: str = "demo", n: int = 240, rate_hz: float 
     smp["zmp_x_m"], smp["zmp_y_m"] = 0.1 * ts + 0.01, 0.05 * np.sin(ts)
     for s, y in (("l", 0.0625), ("r", -0.0625)):
         smp[f"sole_{s}_x_m"], smp[f"sole_{s}_y_m"], smp[f"sole_{s}_z_m"] = 0.1 * ts, np.full(ns, y), np.zeros(ns)
-    fit = {j: {"sines": {"sse": 0.01, "r2": 0.99, "rmse": 0.002}, "fourier": {"sse": 0.02, "r2": 0.98, "rmse": 0.003},
-               "gauss": {"sse": 0.2, "r2": 0.8, "rmse": 0.01}, "chosen": "sines"} for j in JOINTS}
+    fams = {"sines": {"sse": 0.01, "r2": 0.99, "rmse": 0.002}, "fourier": {"sse": 0.02, "r2": 0.98, "rmse": 0.003},
+            "gaussian": {"sse": 0.2, "r2": 0.8, "rmse": 0.01}}
+    fit = {"chosen": "sines", "n_terms": 8, "stored": "fit", "fallback_reason": "",
+           "table": {j: fams for j in JOINTS}, "summary": {f: {"sse": v["sse"] * 12, "r2": v["r2"], "rmse": v["rmse"]}
+                                                          for f, v in fams.items()}}
+    scaling = {"origin_m": [0.1, 0.0, 0.0], "ratios": {f"k_{i}_{d}": 0.5 for i in ("hip", "ankle")
+                                                       for d in ("forward", "lateral", "vertical")}}
     smeta = {"robot": {"name": "minibot", "urdf": "minibot.urdf", "toml": "minibot.toml"}, "source_trial": trial,
              "body": summary["body"],
              "params": {"step_length_m": 0.2, "step_height_m": 0.03, "period_s": 2.0, "speed_mps": 0.1, "duty_ratio": 3.0},
-             "steps": [], "fit": fit, "checks": {"limit_violations": 0, "min_zmp_margin_mm": 12.5}}
+             "steps": [], "fit": fit, "scaling": scaling, "checks": {"limit_violations": 0, "min_zmp_margin_mm": 12.5}}
     paths["sample"] = p / "samples" / f"{trial}.parquet"
     write_parquet(pd.DataFrame(smp), paths["sample"], smeta)
     ver = {"passed": True, "fell": False, "reason": "", "max_tracking_error_deg": 0.12, "rms_tracking_error_deg": 0.05,
