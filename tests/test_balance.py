@@ -284,3 +284,22 @@ def test_config_rejects_unknown_keys(tmp_path: Path) -> None:
     p.write_text("[retarget.balance]\npreview_horizon = 1.6\n")
     with pytest.raises(ConfigError, match="retarget.balance.preview_horizon"):
         load_section(p, "retarget.balance", B.BalanceConfig)
+
+
+def test_fast_closed_loop_equals_the_step_by_step_loop() -> None:
+    """The FFT-convolution run of the preview loop equals the textbook step-by-step recursion."""
+    rng = np.random.default_rng(7)
+    dt = 0.005
+    n = 600
+    ref = np.cumsum(rng.normal(scale=0.002, size=(n, 2)), axis=0)
+    g = B.preview_gains(dt, 0.44, B.BalanceConfig())
+    x0 = np.array([[ref[0, 0], ref[0, 1]], [0.01, -0.02], [0.0, 0.0]])
+    got = B._run_preview(g, ref, x0)
+    padded = np.concatenate([ref, np.repeat(ref[-1:], g.gd.size, axis=0)])
+    x = x0.copy()
+    s = np.zeros(2)
+    for k in range(n):
+        np.testing.assert_allclose(got[k], x, atol=1e-9)
+        s += g.c @ x - ref[k]
+        u = -g.gi * s - g.gx @ x + g.gd @ padded[k + 1:k + 1 + g.gd.size]
+        x = g.a @ x + np.outer(g.b, u)

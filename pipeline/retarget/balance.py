@@ -37,8 +37,10 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+import scipy.fft
 import scipy.linalg
 import scipy.signal
+from scipy.spatial import ConvexHull, QhullError
 
 from pipeline.config import param
 from pipeline.robot import kinematics as kin
@@ -237,32 +239,56 @@ class PreviewResult(NamedTuple):
     zmp: np.ndarray
 
 
+def _closed_loop(g: PreviewGains) -> tuple[np.ndarray, np.ndarray]:
+    """The preview-controlled cart-table as one LTI system xi(k+1) = M xi(k) + N w(k).
+
+    xi = (c, c_dot, c_ddot, sum of ZMP errors up to k-1), w = (ref(k), f(k)) with f the preview term.
+    """
+    a, b, c, gi, gx = g.a, g.b, g.c, g.gi, g.gx
+    m = np.zeros((4, 4))
+    m[:3, :3] = a
+    # u = -gi (s_prev + c.x - ref) - gx.x + f
+    m[:3, :] += np.outer(b, [-(gi * c[0] + gx[0]), -gx[1], -(gi * c[2] + gx[2]), -gi])
+    m[3, :] = [c[0], c[1], c[2], 1.0]
+    nn = np.zeros((4, 2))
+    nn[:3, 0] = b * gi
+    nn[:3, 1] = b
+    nn[3, 0] = -1.0
+    return m, nn
+
+
 def _run_preview(g: PreviewGains, ref: np.ndarray, x0: np.ndarray) -> np.ndarray:
-    """Closed loop over the reference (N, D); returns the state (N, 3, D) (position, velocity, acceleration)."""
+    """Closed loop over the reference (N, D); returns the state (N, 3, D) (position, velocity, acceleration).
+
+    The loop is linear and time-invariant and its slowest pole decays (|lambda| ~ 0.995 at 1 ms), so the
+    response is the free response plus a convolution with the impulse response truncated where it has
+    decayed below 1e-16: FFT convolutions instead of an N-step Python loop (same result to ~1e-13 m).
+    """
     n, d = ref.shape
     h = g.gd.size
     padded = np.concatenate([ref, np.repeat(ref[-1:], h, axis=0)])
     # preview term f(k) = sum_j gd[j-1] ref(k+j), all k at once (a correlation along time)
     f = np.stack([scipy.signal.correlate(padded[1:, i], g.gd, mode="valid")[:n] for i in range(d)], axis=1)
-    states = np.empty((n, 3, d))
-    (a00, a01, a02), (_, a11, a12), _ = g.a.tolist()
-    b0, b1, b2 = g.b.tolist()
-    c0, _, c2 = g.c.tolist()
-    gi = g.gi
-    gx0, gx1, gx2 = g.gx.tolist()
+    m, nn = _closed_loop(g)
+    rho = float(np.abs(np.linalg.eigvals(m)).max())
+    if not rho < 1.0:
+        raise ValueError(f"preview control loop is unstable (spectral radius {rho}); check the weights")
+    length = min(n, int(np.ceil(np.log(1e-16) / np.log(rho))) + 1)
+    xi0 = np.zeros((4, d))
+    xi0[:3] = x0
+    # impulse responses M^k N and free response M^k xi0, k = 0 .. length-1
+    resp = np.empty((length, 4, 2 + d))
+    v = np.concatenate([nn, xi0], axis=1)
+    for k in range(length):
+        resp[k] = v
+        v = m @ v
+    states = np.zeros((n, 3, d))
+    states[:length] += resp[:, :3, 2:]
+    size = scipy.fft.next_fast_len(n + length - 1, real=True)
+    hf = scipy.fft.rfft(resp[:, :3, :2], size, axis=0)  # (F, 3, 2)
     for i in range(d):
-        # plain floats: a numpy call per step would cost ten times more than the arithmetic
-        p, v, acc = (float(x) for x in x0[:, i])
-        s = 0.0
-        rr, ff = ref[:, i].tolist(), f[:, i].tolist()
-        out = np.empty((n, 3))
-        rows = out.tolist()
-        for k in range(n):
-            rows[k] = [p, v, acc]
-            s += c0 * p + c2 * acc - rr[k]
-            u = -gi * s - gx0 * p - gx1 * v - gx2 * acc + ff[k]
-            p, v, acc = a00 * p + a01 * v + a02 * acc + b0 * u, a11 * v + a12 * acc + b1 * u, acc + b2 * u
-        states[:, :, i] = rows
+        wf = scipy.fft.rfft(np.stack([ref[:, i], f[:, i]], axis=1), size, axis=0)  # (F, 2)
+        states[1:, :, i] += scipy.fft.irfft(np.einsum("frq,fq->fr", hf, wf), size, axis=0)[: n - 1]
     return states
 
 
@@ -315,17 +341,48 @@ def foot_corners(sole_pos: np.ndarray, sole_rot: np.ndarray | None, length_m: fl
     return world[..., :2]
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+def _margin_to_hull(p: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Signed distance (M,) of points p (M, 2) to the convex hull of pts (K, 2); > 0 inside."""
+    uniq = np.unique(np.round(pts, 12), axis=0)
+    try:
+        if uniq.shape[0] < 3:
+            raise ValueError("fewer than 3 distinct points")
+        hull = ConvexHull(uniq)
+    except (ValueError, QhullError):
+        hull = None
+    if hull is None:
+        # no area (a point or a segment): minus the distance to the segments between the points
+        verts = uniq
+        edges = [(verts[i], verts[j]) for i in range(len(verts)) for j in range(i + 1, len(verts))] or \
+            [(verts[0], verts[0])]
+        return -np.min([_segment_distance(p, a, b) for a, b in edges], axis=0)
+    eq = hull.equations  # n . x + c <= 0 inside, |n| = 1
+    inside = -(p @ eq[:, :2].T + eq[:, 2]).max(axis=1)
+    out = inside.copy()
+    outside = inside < 0
+    if outside.any():
+        v = uniq[hull.vertices]  # counter-clockwise in 2-D
+        w = np.roll(v, -1, axis=0)
+        d = np.min([_segment_distance(p[outside], a, b) for a, b in zip(v, w, strict=True)], axis=0)
+        out[outside] = -d
+    return out
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance (M,) of points (M, 2) to the segment a-b."""
+    e = b - a
+    ee = float(e @ e)
+    u = np.clip(((p - a) @ e) / ee, 0.0, 1.0) if ee > 0 else np.zeros(p.shape[0])
+    return np.linalg.norm(p - a - u[:, None] * e, axis=1)
 
 
 def support_margin(point: np.ndarray, corners: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
     """Signed distance (N,) [m] of points (N, 2) to the convex hull of corners (N, K, 2); > 0 inside.
 
     valid (N, K) bool marks the corners that count (the feet in contact); a frame without any gives -inf.
-    Inside: the distance to the nearest hull edge line; outside: minus the distance to the hull. The hull
-    edges are found among all corner pairs (a pair is an edge when no corner lies to its right), so
-    the whole computation is vectorised over frames.
+    Inside: the distance to the nearest hull edge; outside: minus the distance to the hull; no area
+    (one point, a segment): minus the distance to it. Frames sharing a support configuration (feet on
+    the ground do not move) share one hull (scipy.spatial.ConvexHull), so long plans cost a few hulls.
     """
     p = np.atleast_2d(np.asarray(point, dtype=float))
     c = np.asarray(corners, dtype=float)
@@ -333,34 +390,18 @@ def support_margin(point: np.ndarray, corners: np.ndarray, valid: np.ndarray | N
         c = np.broadcast_to(c, (p.shape[0],) + c.shape)
     n, k = c.shape[:2]
     v = np.ones((n, k), dtype=bool) if valid is None else np.broadcast_to(np.asarray(valid, bool), (n, k))
-    any_valid = v.any(axis=1)
-    first = np.argmax(v, axis=1)
-    c = np.where(v[..., None], c, c[np.arange(n), first][:, None, :])  # invalid corners -> a valid one
-    scale = max(1.0, float(np.abs(c).max()))
-    eps = 1e-12 * scale
-    ii, jj = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
-    sel = ii != jj
-    ii, jj = ii[sel], jj[sel]
-    a, b = c[:, ii], c[:, jj]  # (N, E, 2) candidate edges a -> b
-    e = b - a
-    length = np.linalg.norm(e, axis=-1)
-    # candidate edge is a counter-clockwise hull edge if every corner is on its left (or on it)
-    side = _cross(e[:, :, None, :], c[:, None, :, :] - a[:, :, None, :])  # (N, E, K)
-    is_edge = (side >= -eps * np.maximum(length, 1e-30)[..., None]).all(axis=2) & (length > eps)
-    # signed distance of the point to each edge's line (> 0 on the left = inside)
-    rel = p[:, None, :] - a
-    line = _cross(e, rel) / np.where(length > eps, length, 1.0)
-    inside_d = np.where(is_edge, line, np.inf).min(axis=1)
-    # distance to each edge segment (for points outside)
-    u = np.clip(np.einsum("nei,nei->ne", rel, e) / np.where(length > eps, length**2, 1.0), 0.0, 1.0)
-    seg = np.linalg.norm(rel - u[..., None] * e, axis=-1)
-    outside_d = np.where(is_edge, seg, np.inf).min(axis=1)
-    # a single point or a degenerate (collinear) hull has no area: the margin is minus the distance to it
-    has_area = np.isfinite(inside_d) & (np.where(is_edge, 1, 0).sum(axis=1) >= 3)
-    degenerate_d = np.linalg.norm(c - p[:, None, :], axis=-1).min(axis=1)
-    out = np.where(inside_d >= 0, inside_d, -outside_d)
-    out = np.where(has_area, out, -np.where(np.isfinite(outside_d), outside_d, degenerate_d))
-    return np.where(any_valid, out, -np.inf)
+    # one key per support configuration: the valid corners (rounded to 1e-9 m), invalid ones as a sentinel
+    key = np.where(v[..., None], np.round(c, 9), np.inf).reshape(n, 2 * k)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    out = np.full(n, -np.inf)
+    for g, i0 in enumerate(first):
+        sel = inverse == g
+        pts = c[i0][v[i0]]
+        if pts.shape[0] == 0:
+            continue
+        out[sel] = _margin_to_hull(p[sel], pts)
+    return out
 
 
 def polygon_margin(point: np.ndarray, polygon: np.ndarray) -> np.ndarray | float:
@@ -466,10 +507,10 @@ def plan_balance(model: RobotModel, t: np.ndarray, soles: dict[str, kin.Pose] | 
 
     Steps: ZMP reference -> whole-body CoM height of the first guess -> preview control (cart-table with
     that height) -> pelvis correction (the whole-body CoM follows the preview CoM) -> the multi-body ZMP
-    of the result; then ``cfg.multibody_passes`` times: shift the preview target by the multi-body ZMP's
-    error and re-plan (Kajita's dynamics filter: the swinging legs' own dynamics get compensated). Each
-    pass also uses the CoM height of the latest posture. The margins are reported, not enforced:
-    compare them with ``cfg.min_margin_m``.
+    of the result; then ``cfg.multibody_passes`` times: shift the preview target by the model error
+    (multi-body minus cart-table ZMP of the same motion) and re-plan (Kajita's dynamics filter: the
+    swinging legs' own dynamics get compensated). Each pass also uses the CoM height of the latest
+    posture. The margins are reported, not enforced: compare them with ``cfg.min_margin_m``.
     """
     t = np.asarray(t, dtype=float)
     n = t.size
@@ -492,7 +533,9 @@ def plan_balance(model: RobotModel, t: np.ndarray, soles: dict[str, kin.Pose] | 
         pelvis, com = corr.pelvis_pos, corr.com
         zmp_mb = robot_zmp(model, t, corr.q, pelvis, pelvis_rot, gravity_mps2=cfg.gravity_mps2)
         if k < cfg.multibody_passes:
-            target = target - (zmp_mb - ref)
+            # compensate the model error only (multi-body minus cart-table ZMP of the same motion), not the
+            # preview's own tracking error: that one it cannot remove (e.g. at a start from rest)
+            target = ref - (zmp_mb - cart_table_zmp(t, com, gravity_mps2=cfg.gravity_mps2))
     com_plan = np.concatenate([pre.com, com[:, 2:3]], axis=1)
     contact = {"l": np.isin(support, ("double", "left")), "r": np.isin(support, ("double", "right"))}
     zmp = cart_table_zmp(t, com, gravity_mps2=cfg.gravity_mps2)

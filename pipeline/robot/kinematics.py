@@ -280,12 +280,12 @@ def _targets(pos: np.ndarray, rot: np.ndarray | None, pelvis_pos: np.ndarray | N
         raise ValueError(f"sole positions must be (N, 3) or (3,) [m], found {pos.shape}")
     n = p.shape[0]
     r = np.broadcast_to(np.eye(3), (n, 3, 3)) if rot is None else np.broadcast_to(np.asarray(rot, float), (n, 3, 3))
-    if pelvis_pos is not None or pelvis_rot is not None:
-        rp = np.broadcast_to(np.eye(3) if pelvis_rot is None else np.asarray(pelvis_rot, float), (n, 3, 3))
-        pp = np.broadcast_to(np.zeros(3) if pelvis_pos is None else np.asarray(pelvis_pos, float), (n, 3))
-        rpt = np.swapaxes(rp, -1, -2)
-        p = np.einsum("nij,nj->ni", rpt, p - pp)
-        r = rpt @ r
+    if pelvis_pos is not None:
+        p = p - np.broadcast_to(np.asarray(pelvis_pos, float), (n, 3))
+    if pelvis_rot is not None:
+        rp = np.broadcast_to(np.asarray(pelvis_rot, float), (n, 3, 3))
+        p = np.stack([(rp[:, :, i] * p).sum(axis=1) for i in range(3)], axis=1)
+        r = np.einsum("nji,njk->nik", rp, r)
     return p, r, single
 
 
@@ -305,9 +305,11 @@ def leg_ik(model: RobotModel, side: str, sole_pos: np.ndarray, sole_rot: np.ndar
     p, r, single = _targets(sole_pos, sole_rot, pelvis_pos, pelvis_rot)
     leg = model.legs[side]
     a, b = leg.thigh_m, leg.shank_m
-    ankle = p - np.einsum("nij,j->ni", r, leg.sole_offset_m)
-    rt = np.swapaxes(r, -1, -2)
-    v = np.einsum("nij,nj->ni", rt, leg.hip_m - ankle)  # ankle -> hip in the foot frame
+    d = leg.sole_offset_m
+    # column arithmetic: batched (N, 3, 3) matmul / einsum cost ~10x more for 3x3 blocks
+    ankle = p - (r[:, :, 0] * d[0] + r[:, :, 1] * d[1] + r[:, :, 2] * d[2])
+    w = leg.hip_m - ankle
+    v = np.stack([(r[:, :, i] * w).sum(axis=1) for i in range(3)], axis=1)  # ankle -> hip, foot frame
     dist = np.linalg.norm(v, axis=1)
     bad = (dist > a + b + tol_m) | (dist < abs(a - b) - tol_m) | ~np.isfinite(dist)
     if bad.any():
@@ -321,10 +323,14 @@ def leg_ik(model: RobotModel, side: str, sole_pos: np.ndarray, sole_rot: np.ndar
     roll = np.arctan2(flip * v[:, 1], flip * v[:, 2])
     uz = v[:, 1] * np.sin(roll) + v[:, 2] * np.cos(roll)
     pitch = np.arctan2(-a * np.sin(knee), a * np.cos(knee) + b) - np.arctan2(v[:, 0], uz)
-    m = r @ rot_x(-roll) @ rot_y(-(knee + pitch))
-    hip_yaw = np.arctan2(-m[:, 0, 1], m[:, 1, 1])
-    hip_roll = np.arcsin(np.clip(m[:, 2, 1], -1.0, 1.0))
-    hip_pitch = np.arctan2(-m[:, 2, 0], m[:, 2, 2])
+    # M = R Rx(-roll) Ry(-(knee + pitch)) = Rz(yaw) Rx(hip roll) Ry(hip pitch), by columns
+    cr, sr = np.cos(-roll)[:, None], np.sin(-roll)[:, None]
+    t0, t1, t2 = r[:, :, 0], cr * r[:, :, 1] + sr * r[:, :, 2], -sr * r[:, :, 1] + cr * r[:, :, 2]
+    cp, sp = np.cos(-(knee + pitch))[:, None], np.sin(-(knee + pitch))[:, None]
+    m0, m1, m2 = cp * t0 - sp * t2, t1, sp * t0 + cp * t2
+    hip_yaw = np.arctan2(-m1[:, 0], m1[:, 1])
+    hip_roll = np.arcsin(np.clip(m1[:, 2], -1.0, 1.0))
+    hip_pitch = np.arctan2(-m0[:, 2], m2[:, 2])
     out = np.stack([hip_yaw, hip_roll, hip_pitch, knee, pitch, roll], axis=1)
     return out[0] if single else out
 

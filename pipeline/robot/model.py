@@ -568,7 +568,8 @@ def load_robot(name_or_path: str | Path = "gorobot2") -> RobotModel:
     if "nominal_mass_kg" in cfg:
         nominal = _number(cfg, "nominal_mass_kg", tpath, "")
         if abs(total - nominal) > 0.1 * nominal:
-            raise ConfigError(tpath, "nominal_mass_kg", f"URDF links total {total:.3f} kg, not within 10 % of {nominal}")
+            raise ConfigError(tpath, "nominal_mass_kg",
+                              f"URDF links total {total:.3f} kg, not within 10 % of {nominal}")
     for key in ("contact", "actuators"):
         if key in cfg and not isinstance(cfg[key], dict):
             raise ConfigError(tpath, key, "expected a table")

@@ -250,7 +250,8 @@ def urdf_text(spec: BipedSpec, robot_toml: dict) -> str:
                            f'<cylinder radius="{_f(spec.shank_radius_m)}" length="{_f(spec.shank_m)}"/>', shank_c))
         links.append(_link(ln["ankle"], small))
         foot_c = (spec.sole_ahead_of_ankle_m, 0.0, -spec.ankle_to_sole_m + ft / 2.0)
-        links.append(_link(ln["foot"], _inertial(spec.foot_mass_kg, foot_c, _box_inertia(spec.foot_mass_kg, fl, fw, ft)),
+        foot_i = _box_inertia(spec.foot_mass_kg, fl, fw, ft)
+        links.append(_link(ln["foot"], _inertial(spec.foot_mass_kg, foot_c, foot_i),
                            f'<box size="{_v(fl, fw, ft)}"/>', foot_c))
         # joints: the hip centre is (hip_x, +-spacing/2, hip_z); the yaw joint frame may sit above it
         hip = (spec.hip_x_m, sign * spec.hip_spacing_m / 2.0, spec.hip_z_m)
