@@ -174,7 +174,7 @@ def compute_kinematics(df: pd.DataFrame, meta: Mapping[str, Any], cfg: Kinematic
                                   segments=segments)
     except KeyError as exc:
         raise TrialUnusable(trial, "kinematics", f"marker {exc.args[0]} missing throughout") from None
-    warnings += jc.warnings
+    warnings += [f"{trial}: {w}" for w in jc.warnings]
     rp, _ = jc.pelvis
     centres = {k: v for k, v in jc.centres.items()}
     pelvis_pos = 0.5 * (centres["hip_l"] + centres["hip_r"])

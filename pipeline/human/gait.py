@@ -123,6 +123,17 @@ def ground_height(z: Array, standing: Array | None, percentile: float) -> float:
     return float(np.nanpercentile(z, percentile))
 
 
+def bridge_gaps(p: Array) -> Array:
+    """``(N, 3)`` with NaN runs linearly bridged (ends held); all-NaN columns stay NaN."""
+    out = np.array(p, float, copy=True)
+    idx = np.arange(len(out))
+    for k in range(out.shape[1]):
+        ok = np.isfinite(out[:, k])
+        if ok.any() and not ok.all():
+            out[:, k] = np.interp(idx, idx[ok], out[ok, k])
+    return out
+
+
 def events_foot_height(
     t: Array,
     heel: Array | None,
@@ -137,9 +148,16 @@ def events_foot_height(
     Args:
         t: ``(N,)`` times [s]; heel, toe: ``(N, 3)`` shoe marker trajectories [m] (either may be None).
     """
-    markers = [m for m in (heel, toe) if m is not None]
-    if not markers:
+    if heel is None and toe is None:
         raise ValueError("needs a heel or a toe marker")
+    # frames where a shoe marker was not seen (left NaN by clean): bridged for the contact rule, and no
+    # event is placed in them (an unseen foot neither lands nor lifts as far as we know)
+    unseen = np.zeros(len(t), bool)
+    for m in (heel, toe):
+        if m is not None:
+            unseen |= ~np.isfinite(m).all(axis=1)
+    heel, toe = (bridge_gaps(m) if m is not None else None for m in (heel, toe))
+    markers = [m for m in (heel, toe) if m is not None]
     excess = []
     for m in markers:
         z0 = ground_height(m[:, 2], standing, cfg.ground_percentile)
@@ -151,13 +169,14 @@ def events_foot_height(
     rate = 1.0 / float(np.median(np.diff(t)))
     fx = markers[0][:, 0]
     runs = [r for r in _runs(contact) if (r[1] - r[0]) / rate >= cfg.min_contact_s or r[0] == 0 or r[1] == len(t)]
-    # merge contacts the foot did not travel between (a dip of the marker, not a step): delta2
+    # merge contacts the foot did not travel between (a dip of the marker, not a step): delta2; and
+    # contacts separated by less than a swing can last
     merged: list[list[int]] = []
     for r in runs:
         if merged:
             before = nan_median(fx[merged[-1][0]:merged[-1][1]])
             after = nan_median(fx[r[0]:r[1]])
-            if not abs(after - before) > cfg.delta2_m:
+            if not abs(after - before) > cfg.delta2_m or (r[0] - merged[-1][1]) / rate < cfg.min_swing_s:
                 merged[-1][1] = r[1]
                 continue
         merged.append([r[0], r[1]])
@@ -165,10 +184,10 @@ def events_foot_height(
     events: list[Event] = []
     for a, b in merged:
         contact[a:b] = True
-        if a > 0:
+        if a > 0 and not unseen[max(0, a - 2):a + 2].any():
             f = heel_ex if heel_ex is not None else ex_all
             events.append(Event(side, "heel_strike", _crossing(t, f if f[a] <= 0 else ex_all, a - 1, a)))
-        if b < len(t):
+        if b < len(t) and not unseen[max(0, b - 2):b + 2].any():
             f = toe_ex if toe_ex is not None else ex_all
             events.append(Event(side, "toe_off", _crossing(t, f if f[b - 1] <= 0 else ex_all, b - 1, b)))
     return events, contact
@@ -208,7 +227,9 @@ def events_zeni(
         fi = np.interp(np.arange(len(f)), np.flatnonzero(np.isfinite(f)), f[np.isfinite(f)]) \
             if np.isfinite(f).sum() > 2 else np.zeros_like(f)
         peaks, _ = find_peaks(sign * fi, distance=dist, prominence=cfg.zeni_prominence_m)
-        out += [Event(side, kind, _refine_peak(t, sign * fi, int(i))) for i in peaks]
+        seen = np.isfinite(f)
+        out += [Event(side, kind, _refine_peak(t, sign * fi, int(i))) for i in peaks
+                if seen[max(0, i - 2):i + 3].all()]
     return sorted(out, key=lambda e: e.time_s)
 
 

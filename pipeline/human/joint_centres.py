@@ -67,13 +67,14 @@ class JointCentreConfig:
                                           "hip centre to lateral knee marker distance, thigh = 0.245 H)")
     sphere_noise_m: float = param(0.0, unit="m", min=0.0, max=0.02,
                                   doc="marker noise for the sphere fit's bias compensation; 0 = estimate from residuals")
-    min_spread_m: float = param(0.01, unit="m", min=0.0, max=0.5,
+    min_spread_m: float = param(0.005, unit="m", min=0.0, max=0.5,
                                 doc="a fit needs the markers to spread at least this much (RMS) in its weakest direction")
     min_hinge_spread_m: float = param(0.003, unit="m", min=0.0, max=0.5,
                                       doc="the functional (hinge) axis needs the child markers' arcs to bulge this "
                                           "much (RMS, the arc's narrow direction)")
     max_fit_error_m: float = param(0.03, unit="m", min=0.001, max=0.5,
-                                   doc="a fit whose centre is further than this from the fallback is rejected")
+                                   doc="a fit whose centre is further than this from the fallback (predictive hip, "
+                                       "marker-based knee and ankle) is rejected")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -366,7 +367,7 @@ def _hip(markers: Mapping[str, Array], side: str, cfg: JointCentreConfig,
     if method in ("sphere", "circle3", "score"):
         dev = float(np.linalg.norm(centre_local - predicted))
         quality["deviation_from_predictive_m"] = dev
-        if not np.isfinite(dev) or dev > cfg.max_fit_error_m * 3:
+        if not np.isfinite(dev) or dev > cfg.max_fit_error_m:
             jc.warnings.append(f"{name}: {method} fit is {dev * 1000:.0f} mm from the predictive centre; "
                                "using the predictive centre")
             method, centre_local = f"predictive ({method} fit rejected)", predicted
