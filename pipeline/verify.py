@@ -54,6 +54,8 @@ class VerifyConfig:
     time_step_s: float = param(0.001, unit="s", min=1e-5, max=0.001, doc="physics step (1 ms or finer)")
     solver_iterations: int = param(50, min=1, max=1000, doc="PyBullet constraint solver iterations")
     record_rate_hz: float = param(200.0, unit="Hz", min=1.0, max=10000.0, doc="rate states are read at")
+    settle_s: float = param(0.02, unit="s", min=0.0, max=1.0,
+                            doc="first seconds left out of the CoP margin (PyBullet builds the contact manifold)")
     position_gain: float = param(0.1, min=0.001, max=1.0, doc="PyBullet positionGain of the joint servos")
     velocity_gain: float = param(1.0, min=0.0, max=10.0, doc="PyBullet velocityGain of the joint servos")
     self_collision: bool = param(True, doc="feet/legs collide with each other (robot's exclude pairs apply)")
@@ -65,8 +67,9 @@ class VerifyConfig:
     contact_damping_n_s_per_mm: float = param(100.0, min=0.0, doc="largest damping c_max [N s/mm]")
     contact_penetration_mm: float = param(0.1, min=0.0, doc="penetration d_max at which damping is full [mm]")
     contact_points_per_foot: int = param(4, min=1, max=16, doc="PyBullet contact points of a box foot on a plane")
-    contact_mapping: str = param("tangent", choices=("tangent", "secant"),
-                                 doc="linear stiffness = tangent or secant of the law at the static penetration")
+    contact_mapping: str = param("tangent", choices=("tangent", "secant", "pybullet_default"),
+                                 doc="linear stiffness = tangent or secant of the law at the static penetration "
+                                     "(pybullet_default: leave PyBullet's own contact, for comparison)")
     friction_anchor: bool = param(False, doc="PyBullet frictionAnchor on the feet (no creep, but rocks at landings)")
     # fall detection
     fall_trunk_tilt_deg: float = param(30.0, unit="deg", min=1.0, max=90.0, doc="trunk tilt that counts as a fall")
@@ -286,8 +289,11 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
         foot_idx = {s: {link_index[n] for n in feet[s]} for s in SIDES}
         foot_of = {i: s for s in SIDES for i in foot_idx[s]}
         for i in foot_of:
-            c.changeDynamics(body, i, lateralFriction=friction, contactStiffness=contact.stiffness_n_per_m,
-                             contactDamping=contact.damping_n_s_per_m, frictionAnchor=int(cfg.friction_anchor))
+            if cfg.contact_mapping == "pybullet_default":
+                c.changeDynamics(body, i, lateralFriction=friction, frictionAnchor=int(cfg.friction_anchor))
+            else:
+                c.changeDynamics(body, i, lateralFriction=friction, contactStiffness=contact.stiffness_n_per_m,
+                                 contactDamping=contact.damping_n_s_per_m, frictionAnchor=int(cfg.friction_anchor))
         # zero the default velocity motors' hold so only our servos act, then the first pose
         for i, q0, v0 in zip(jidx, q_plan[0], qd_plan[0], strict=True):
             c.resetJointState(body, i, float(q0), float(v0))
@@ -415,7 +421,7 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
         zmp = np.column_stack([np.interp(zt, t_plan, frame[k].to_numpy(dtype=float)) for k in ("zmp_x_m", "zmp_y_m")])
         if ok.any():
             zmp_rms = float(np.sqrt(np.mean(np.sum((rec_cop[ok] - zmp) ** 2, axis=1))))
-    margins = rec_margin[np.isfinite(rec_margin)]
+    margins = rec_margin[np.isfinite(rec_margin) & (rec_t >= cfg.settle_s)]
     out: dict[str, Any] = {
         "friction": friction,
         "fell": fell_reason is not None,
