@@ -9,8 +9,9 @@ positions per marker, one gap at a time, every other marker intact) of
 
 then filled with each method of ``pipeline.clean.fill_gaps`` (``linear``, ``pchip`` and ``spline``
 (the two kinds of cubic behind fill code 2), ``rigid``, and ``auto``, the stage's policy as configured) and compared with the measured samples that were cut out. ``rigid``
-is scored only where the segment has enough partners; ``linear``/``pchip`` are scored on the same cases
-in that row group so the comparison is like with like.
+is scored only where the segment has enough partners; the other methods are scored on the same cases in
+that row group so the comparison is like with like. A third group holds the markers with exactly two
+segment partners, where ``auto`` uses the two-partner fill (``pipeline.clean.fill_pair``) for long gaps.
 
 Run: ``.venv/bin/python bench/bench_gapfill.py`` (prints the table, writes bench/out/gapfill.json and
 bench/out/gapfill.md).
@@ -29,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pipeline.clean import CleanConfig, fill_gaps  # noqa: E402
+from pipeline.clean import CleanConfig, fill_gaps, partners_of  # noqa: E402
 from pipeline.config import load_section  # noqa: E402
 from pipeline.io.markersets import load_marker_set, output_names  # noqa: E402
 from pipeline.io.trc import read_trc  # noqa: E402
@@ -43,6 +44,8 @@ METHODS = {"linear": ("linear", None), "pchip": ("pchip", "pchip"), "spline": ("
 #: the lower-body segments the benchmark scores (marker sets also assign trunk, arm and virtual points)
 LOWER_BODY = ("pelvis", "thigh_l", "thigh_r", "shank_l", "shank_r", "foot_l", "foot_r")
 _UNIT_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+#: case groups: every marker; markers the Kabsch filler can take; markers with exactly two partners
+GROUPS = {"all": "all", "rigid": "with >= 3 segment partners", "pair": "with 2 segment partners"}
 
 
 def load_lower_body(path: Path, marker_set: str) -> tuple[float, list[str], np.ndarray, dict[str, list[str]]]:
@@ -81,8 +84,9 @@ def bench_dataset(
     margin = int(round(0.3 * rate))  # room for the pchip knots and the rigid fit window
     # errs[group][method][gap_ms] -> list of squared errors; group "all" or "rigid-capable"
     errs: dict[str, dict[str, dict[int, list[float]]]] = {
-        g: {m: {L: [] for L in GAPS_MS} for m in METHODS} for g in ("all", "rigid")}
-    cases = {g: {L: 0 for L in GAPS_MS} for g in ("all", "rigid")}
+        g: {m: {L: [] for L in GAPS_MS} for m in METHODS} for g in GROUPS}
+    cases = {g: {L: 0 for L in GAPS_MS} for g in GROUPS}
+    n_partners = {m: len(v) for m, v in partners_of(segments, labels).items()}
     for gap_ms in GAPS_MS:
         n_gap = int(round(gap_ms * 1e-3 * rate))
         for j, marker in enumerate(labels):
@@ -100,11 +104,11 @@ def bench_dataset(
                     filled, _, _, _ = fill_gaps(seg, rate, labels, segments, c, method=method)
                     got[label] = filled[start - a:stop - a, j]
                 rigid_ok = bool(np.isfinite(got["rigid"]).all())
-                groups = ["all"] + (["rigid"] if rigid_ok else [])
+                groups = ["all"] + (["rigid"] if rigid_ok else []) + (["pair"] if n_partners[marker] == 2 else [])
                 for g in groups:
                     cases[g][gap_ms] += 1
                     for method in METHODS:
-                        if g == "all" and method == "rigid":
+                        if g != "rigid" and method == "rigid":
                             continue
                         e2 = np.sum((got[method] - truth) ** 2, axis=1)
                         errs[g][method][gap_ms].extend(e2.tolist())
@@ -126,7 +130,9 @@ def markdown(results: list[dict]) -> str:
     head = "| data | markers (cases per gap) | method | " + " | ".join(f"{L} ms" for L in GAPS_MS) + " |"
     lines = [head, "|" + "---|" * (3 + len(GAPS_MS))]
     for r in results:
-        for g, label in (("all", "all"), ("rigid", "with >= 3 segment partners")):
+        for g, label in GROUPS.items():
+            if not r["cases"][g][str(GAPS_MS[0])]:
+                continue
             n = r["cases"][g][str(GAPS_MS[0])]
             for method, vals in r["rms_mm"][g].items():
                 cells = " | ".join("-" if vals[str(L)] is None else f"{vals[str(L)]:.1f}" for L in GAPS_MS)

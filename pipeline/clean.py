@@ -11,7 +11,8 @@ Order of the work, per trial:
 2. :func:`fill_gaps`: each interior gap gets one method (``auto``: ``rigid`` when at least three other
    markers of the same segment are measured through the gap and around it, otherwise the cubic
    (``pchip``, fill code 2) up to ``max_gap_s``; the cubic also for gaps up to ``auto_cubic_max_gap_s``,
-   where it is the more accurate of the two). Longer gaps stay NaN and are reported as :class:`GapTooLong`. Gaps touching the
+   where it is the more accurate of the two). With only two partners, gaps longer than
+   ``pair_fill_min_gap_s`` are filled from them (:func:`fill_pair`, also code 3). Longer gaps stay NaN and are reported as :class:`GapTooLong`. Gaps touching the
    start or the end of the trial are never extrapolated.
 3. :func:`butterworth` (zero lag, ``sosfiltfilt``) or :func:`moving_average` (the paper's eq. 2), each
    applied per contiguous run of finite samples, so NaNs stay NaN.
@@ -42,6 +43,8 @@ FILL_PCHIP = 2
 FILL_RIGID = 3
 FILL_NAN = -1
 FILL_CODES: dict[str, int] = {"linear": FILL_LINEAR, "pchip": FILL_PCHIP, "rigid": FILL_RIGID}
+#: gap methods -> fill code: "pair" (two partners) is a segment fill like "rigid"
+_METHOD_CODES: dict[str, int] = {**FILL_CODES, "pair": FILL_RIGID}
 METHODS = ("linear", "pchip", "rigid")
 
 
@@ -57,6 +60,8 @@ class CleanConfig:
                                    doc="longest gap filled from the marker's segment partners")
     auto_cubic_max_gap_s: float = param(0.06, unit="s", min=0.0, max=60.0,
                                         doc="auto uses the cubic even where rigid is possible for gaps up to this long")
+    pair_fill_min_gap_s: float = param(0.15, unit="s", min=0.0, max=60.0,
+                                       doc="auto: with only two partners, gaps longer than this are filled from them")
     rigid_min_markers: int = param(3, min=3, max=64,
                                    doc="segment partners that must be measured through the gap")
     rigid_window_s: float = param(0.1, unit="s", min=0.0, max=5.0,
@@ -110,7 +115,7 @@ class Gap:
     marker: str
     start: int
     stop: int
-    method: str  # linear | pchip | rigid | too_long | edge | no_partners
+    method: str  # linear | pchip | rigid | pair | too_long | edge | no_partners
 
     @property
     def n_frames(self) -> int:
@@ -413,6 +418,46 @@ def fill_rigid(
     return core + (1.0 - w_edge)[:, None] * misfit_before + w_edge[:, None] * misfit_after
 
 
+def fill_pair(
+    traj: FloatArray, partners: FloatArray, start: int, stop: int, /, *, min_spread_m: float = 0.01,
+) -> FloatArray | None:
+    """A marker rebuilt from two partners of its segment: the segment's roll about their axis interpolated.
+
+    Two points fix a segment's position and all of its rotation except the roll about the line through
+    them. The frame (origin partner 0, x along the partners, y towards the world axis least aligned
+    with them, z = x cross y) follows the segment; the marker's coordinates in it, known at the samples
+    either side of the gap, are interpolated linearly across it. Exact when the segment does not roll
+    about that axis (a foot's heel-toe line, a thigh's two markers); exact at both ends.
+
+    Args:
+        traj: (N, 3) the marker's positions [m]; partners: (N, 2, 3) [m], finite over ``start - 1:stop + 1``.
+        min_spread_m: partners closer together than this give None.
+    Returns:
+        (stop - start, 3) positions [m], or None when the edge samples are missing or the partners coincide.
+    """
+    n = traj.shape[0]
+    if start < 1 or stop >= n:
+        return None
+    edges = [start - 1, stop]
+    if not (np.isfinite(traj[edges]).all() and np.isfinite(partners[start - 1:stop + 1]).all()):
+        return None
+    p0, p1 = partners[start - 1:stop + 1, 0], partners[start - 1:stop + 1, 1]
+    axis = p1 - p0
+    length = np.linalg.norm(axis, axis=1)
+    if length.min() < max(min_spread_m, 1e-9):
+        return None
+    e1 = axis / length[:, None]
+    ref = np.eye(3)[int(np.argmin(np.abs(e1[[0, -1]].mean(axis=0))))]
+    e2 = ref[None, :] - np.sum(e1 * ref, axis=1, keepdims=True) * e1
+    e2 /= np.linalg.norm(e2, axis=1, keepdims=True)
+    rot = np.stack([e1, e2, np.cross(e1, e2)], axis=-1)  # (G + 2, 3, 3), columns = frame axes
+    local_before = rot[0].T @ (traj[start - 1] - p0[0])
+    local_after = rot[-1].T @ (traj[stop] - p0[-1])
+    w = ((np.arange(start, stop) - (start - 1)) / (stop - start + 1))[:, None]
+    local = (1.0 - w) * local_before + w * local_after
+    return np.einsum("gij,gj->gi", rot[1:-1], local) + p0[1:-1]
+
+
 # --------------------------------------------------------------------------------------------------
 # segments
 
@@ -499,10 +544,17 @@ def fill_gaps(
             filled: FloatArray | None = None
             short = method == "auto" and duration_s <= cfg.auto_cubic_max_gap_s + 1e-12
             if method in ("auto", "rigid") and duration_s <= cfg.rigid_max_gap_s + 1e-12 and not short:
-                filled = _try_rigid(positions, measured, j, [col[p] for p in partner_map[name]],
-                                    start, stop, window, cfg)
+                cols = [col[p] for p in partner_map[name]]
+                filled = _try_rigid(positions, measured, j, cols, start, stop, window, cfg)
                 if filled is not None:
                     chosen = "rigid"
+                elif method == "auto" and duration_s > cfg.pair_fill_min_gap_s:
+                    through = [c for c in cols if measured[start - 1:stop + 1, c].all()]
+                    if len(through) >= 2:
+                        filled = fill_pair(traj, positions[:, through[:2], :], start, stop,
+                                           min_spread_m=cfg.rigid_min_spread_m)
+                        if filled is not None:
+                            chosen = "pair"
             if chosen is None and method in ("auto", "linear", "pchip"):
                 if duration_s <= cfg.max_gap_s + 1e-12:
                     chosen = "linear" if method == "linear" else "pchip"
@@ -520,7 +572,7 @@ def fill_gaps(
                     gaps.append(Gap(name, start, stop, "too_long"))
                 continue
             out[start:stop, j, :] = filled
-            fill[start:stop, j] = FILL_CODES[chosen]
+            fill[start:stop, j] = _METHOD_CODES[chosen]
             gaps.append(Gap(name, start, stop, chosen))
     return out, fill, gaps, too_long
 

@@ -32,6 +32,7 @@ from pipeline.clean import (
     fill_gaps,
     fill_cubic,
     fill_linear,
+    fill_pair,
     fill_pchip,
     kabsch,
     moving_average,
@@ -127,15 +128,50 @@ def test_rigid_fill_is_exact_for_a_rigid_cluster() -> None:
     assert np.abs(pchip[100:160, 2] - truth).max() > 1e-3
 
 
+def _pair_segment(n: int = 300) -> np.ndarray:
+    """Three markers of a segment that pitches and yaws but never rolls about its two-marker axis: (N, 3, 3)."""
+    t = np.arange(n) / RATE
+    yaw, pitch = 0.8 * np.sin(2 * np.pi * 0.4 * t), 0.6 * np.sin(2 * np.pi * 0.9 * t)
+    e1 = np.stack([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)], axis=1)
+    e2 = np.array([0.0, 0.0, 1.0]) - e1[:, 2:3] * e1  # frame of fill_pair: y towards world z
+    e2 /= np.linalg.norm(e2, axis=1, keepdims=True)
+    rot = np.stack([e1, e2, np.cross(e1, e2)], axis=-1)
+    origin = np.stack([1.1 * t, 0.1 * np.sin(t), 0.1 + 0.05 * np.cos(3 * t)], axis=1)
+    local = np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0], [0.08, 0.04, -0.03]])
+    return np.einsum("nij,kj->nki", rot, local) + origin[:, None, :]
+
+
+def test_pair_fill_is_exact_without_roll() -> None:
+    """With two partners, a marker of a segment that pitches and yaws (no roll) is rebuilt exactly."""
+    pos = _pair_segment()
+    truth = pos[80:150, 2].copy()
+    pos[80:150, 2] = np.nan
+    got = fill_pair(pos[:, 2], pos[:, :2], 80, 150)
+    assert got is not None
+    np.testing.assert_allclose(got, truth, atol=1e-9)
+
+
+def test_auto_uses_two_partners_only_for_long_gaps() -> None:
+    """auto fills a long gap of a two-partner marker from its partners (code 3), a short one by the cubic."""
+    pos = _pair_segment()
+    names = ["heel_l", "toe_l", "meta5_l"]
+    pos[80:150, 2] = np.nan  # 0.7 s
+    pos[200:210, 2] = np.nan  # 0.1 s
+    filled, fill, gaps, _ = fill_gaps(pos, RATE, names, segments_from_names(names), NO_FILTER)
+    assert [g.method for g in gaps] == ["pair", "pchip"]
+    assert (fill[80:150, 2] == FILL_RIGID).all() and (fill[200:210, 2] == FILL_PCHIP).all()
+    assert np.isfinite(filled).all()
+
+
 def test_auto_falls_back_to_pchip_without_partners() -> None:
-    """With fewer than three partners seen through the gap, auto uses pchip."""
+    """With fewer than three partners seen through a short gap, auto uses the cubic."""
     pos, names = _cluster()
-    pos[100:120, 2] = np.nan
-    pos[105:110, 0] = np.nan  # a partner is missing during the gap: only two remain
+    pos[100:110, 2] = np.nan
+    pos[105:110, 0] = np.nan  # a partner is missing during the gap: only two remain (and it is short)
     pos[200:220, 3] = np.nan  # alone: three partners
     _, fill, gaps, _ = fill_gaps(pos, RATE, names, {"pelvis": names}, NO_FILTER)
     by_marker = {g.marker: g.method for g in gaps}
-    assert by_marker["psis_l"] == "pchip" and (fill[100:120, 2] == FILL_PCHIP).all()
+    assert by_marker["psis_l"] == "pchip" and (fill[100:110, 2] == FILL_PCHIP).all()
     assert by_marker["asis_l"] == "pchip"  # psis_l is missing during its gap too
     assert by_marker["psis_r"] == "rigid" and (fill[200:220, 3] == FILL_RIGID).all()
 
