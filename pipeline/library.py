@@ -151,37 +151,30 @@ def data_sha256(frame: pd.DataFrame) -> str:
 
 
 def _fit_quality(fit: Any) -> tuple[str | None, float, float]:
-    """(chosen family, smallest R^2, largest RMSE [deg]) from a sample's ``fit`` metadata.
+    """(stored family, smallest R^2, largest RMSE [deg]) from a sample's ``fit`` metadata.
 
-    Accepts ``{"chosen": fam, "<joint>": {fam: {"r2", "rmse"}, ...}}`` and the same with the joints under
-    ``"joints"``/``"per_joint"``; ``chosen`` may also be per joint (the most common family is reported).
+    Retarget writes ``{"chosen": fam, "stored": fam | "smoothed", "table": {joint: {fam: {"sse", "r2",
+    "rmse"}}}}``: the family is what was stored (``smoothed`` when the fit broke a check and the smoothed
+    trajectory was kept), the quality is the chosen family's fit over the joints (worst joint).
     """
     if not isinstance(fit, Mapping):
         return None, float("nan"), float("nan")
     chosen = fit.get("chosen")
-    per_joint = fit.get("joints") or fit.get("per_joint") or {
-        k: v for k, v in fit.items() if k != "chosen" and isinstance(v, Mapping)
-    }
-    fams: list[str] = []
+    stored = fit.get("stored") or chosen
+    table = fit.get("table")
     r2s: list[float] = []
     rmses: list[float] = []
-    for joint, rec in per_joint.items():
-        if not isinstance(rec, Mapping):
-            continue
-        fam = chosen.get(joint) if isinstance(chosen, Mapping) else chosen
-        fam = fam or rec.get("chosen")
-        stats = rec.get(fam) if fam in rec else rec
-        if fam:
-            fams.append(str(fam))
-        if isinstance(stats, Mapping):
-            if isinstance(stats.get("r2"), (int, float)):
-                r2s.append(float(stats["r2"]))
-            if isinstance(stats.get("rmse"), (int, float)):
-                rmses.append(float(stats["rmse"]))
-    family = chosen if isinstance(chosen, str) else (max(set(fams), key=fams.count) if fams else None)
+    if isinstance(table, Mapping):
+        for rec in table.values():
+            stats = rec.get(chosen) if isinstance(rec, Mapping) else None
+            if isinstance(stats, Mapping):
+                if isinstance(stats.get("r2"), (int, float)):
+                    r2s.append(float(stats["r2"]))
+                if isinstance(stats.get("rmse"), (int, float)):
+                    rmses.append(float(stats["rmse"]))
     r2 = min(r2s) if r2s else float("nan")
     rmse = float(np.degrees(max(rmses))) if rmses else float("nan")
-    return family, r2, rmse
+    return (str(stored) if stored else None), r2, rmse
 
 
 def index_row(
@@ -348,6 +341,9 @@ def build_library(
     versions = versions_dir(output)
     with _lock(versions):
         tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=versions))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 would hide the library from other readers
         try:
             result = _write_version(entries, tmp, cfg=cfg, config_sha256=config_sha256)
             final = versions / result.version

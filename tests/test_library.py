@@ -35,7 +35,9 @@ def _sample(root: Path, sid: str, *, step: float, period: float, height: float, 
             "body": {"height_m": height, "leg_length_m": height * 0.52},
             "params": {"step_length_m": step, "step_height_m": 0.03, "period_s": period,
                        "speed_mps": step / period, "duty_ratio": 2.0},
-            "fit": {"chosen": "sines", **{j: {"sines": {"r2": 0.99, "rmse": 0.001}} for j in JOINTS}}}
+            "fit": {"chosen": "sines", "stored": "sines",
+                    "table": {j: {"sines": {"r2": 0.99 - 0.001 * k, "rmse": 0.001 * (k + 1)},
+                                  "fourier": {"r2": 0.5, "rmse": 0.1}} for k, j in enumerate(JOINTS)}}}
     sp = root / "samples" / f"{sid}.parquet"
     write_parquet(df, sp, meta)
     rec = {"passed": passed, "fell": not passed, "reason": "ok" if passed else "fell at 1.2 s",
@@ -70,6 +72,8 @@ def test_build_accepts_passed_and_lists_rejected(tree: Path) -> None:
     assert list(index.columns) == list(library.INDEX_COLUMNS)
     assert index.loc[1, "period_s"] == 7.2 and index.loc[1, "height_m"] == 1.75
     assert index.loc[0, "fit_family"] == "sines" and index.loc[0, "min_friction_passed"] == 0.3
+    assert index.loc[0, "fit_r2_min"] == pytest.approx(0.979)
+    assert index.loc[0, "fit_rmse_max_deg"] == pytest.approx(np.degrees(0.012))
     pf = pq.ParquetFile(lib / "samples.parquet")
     assert pf.num_row_groups == 2
     assert pf.schema_arrow.names == ["sample_id", "time_s", *JOINTS, "phase", "support"]
