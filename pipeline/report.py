@@ -617,7 +617,9 @@ def verification_table(ver: Mapping[str, Any], src: str) -> str:
     fr = ver.get("by_friction") if isinstance(ver.get("by_friction"), Mapping) else {}
     cols = ["overall"] + [f"friction {k}" for k in fr]
     rows = []
-    for key in ("passed", "fell", "reason", *VERIFY_KEYS):
+    keys = ["passed", "fell", "reason", *VERIFY_KEYS]
+    keys += sorted(k for k, v in ver.items() if k not in keys and _is_number(v))
+    for key in keys:
         cells = [text_cell(key), num(ver.get(key), f"{src}#/{key}") if key in ver else text_cell("-")]
         for k, rec in fr.items():
             cells.append(num(rec.get(key), f"{src}#/by_friction/{k}/{key}") if isinstance(rec, Mapping) and key in rec
