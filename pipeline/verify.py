@@ -431,6 +431,8 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
         "sample_duration_s": float(t_plan[-1] - t_plan[0]),
         "max_tracking_error_deg": float(err_deg.max()) if err_deg.size else float("nan"),
         "rms_tracking_error_deg": float(np.sqrt(np.mean(err_deg**2))) if err_deg.size else float("nan"),
+        "max_tracking_error_time_s": float(rec_t[np.unravel_index(np.argmax(err_deg), err_deg.shape)[0]])
+        if err_deg.size else float("nan"),
         "max_tracking_error_by_joint_deg": dict(zip(robot.joint_names, err_deg.max(axis=0).tolist(), strict=True))
         if err_deg.size else {},
         "min_cop_margin_mm": float(margins.min() * 1000.0) if margins.size else float("nan"),

@@ -338,3 +338,14 @@ def test_independent_resimulation_agrees_with_library(robot, walk: pd.DataFrame,
     assert again["distance_m"] == pytest.approx(walk_result["planned_distance_m"], rel=0.05)
     fell = _independent_walk(robot, lean, friction=0.8)
     assert fell["tilt_deg"] > 30.0 or fell["touched"]
+
+
+def test_cli_folder_in_parallel(robot, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """walklib verify on a folder with --jobs 2 verifies every sample in its own process and client."""
+    for name, frame in (("a", standing(robot, 0.3)), ("b", leaning(robot, 0.9))):
+        write_parquet(frame, tmp_path / "samples" / f"{name}.parquet", {"robot": {"name": "gorobot2"}})
+    res = CliRunner().invoke(main, ["verify", str(tmp_path / "samples"), "-o", str(tmp_path / "verified"), "-j", "2"])
+    assert res.exit_code == 0, res.output
+    assert "failed verification: at 0.8: fell" in res.output  # the leaning sample, reported as a warning
+    a, b = read_json(tmp_path / "verified" / "a.json"), read_json(tmp_path / "verified" / "b.json")
+    assert a["passed"] and not b["passed"] and b["fell"]
