@@ -361,6 +361,25 @@ def test_speed_profile_changes_the_steady_speed() -> None:
     s06 = [s for s in cap.summary["steps"] if s["steady"] and abs(s["speed_mps"] - 0.6) < 1e-3][0]
     s12 = [s for s in cap.summary["steps"] if s["steady"] and abs(s["speed_mps"] - 1.2) < 1e-3][0]
     assert s12["step_length_m"] / s06["step_length_m"] == pytest.approx(math.sqrt(2), rel=1e-3)
+    levels = {round(r["target_speed_mps"], 6): r for r in cap.summary["steady_by_speed"]}
+    assert set(levels) == {0.6, 1.2}
+    assert levels[1.2]["speed_mps"] == pytest.approx(1.2, rel=1e-3) and levels[1.2]["n_steps"] >= 2
+
+
+def test_gait_starts_and_stops_with_shorter_steps(walk) -> None:
+    """No step is much longer than a steady one; the first and last steps are shorter; angles stay in human ranges."""
+    _, cap = walk
+    steps = cap.summary["steps"]
+    stride = cap.summary["step_length_m"]
+    lengths = np.array([s["step_length_m"] for s in steps])
+    assert lengths.max() < 1.1 * stride
+    assert lengths[0] < 0.8 * stride and lengths[-1] < 0.8 * stride and lengths[0] >= 0.25 * stride
+    df = cap.truth
+    for s in "lr":
+        hp, kp = np.degrees(df[f"hip_pitch_{s}"]), np.degrees(df[f"knee_pitch_{s}"])
+        ap, hr = np.degrees(df[f"ankle_pitch_{s}"]), np.degrees(df[f"hip_roll_{s}"])
+        assert -50 < hp.min() and hp.max() < 25 and kp.max() < 80
+        assert -35 < ap.min() and ap.max() < 25 and np.abs(hr).max() < 12
 
 
 def test_gait_relation_hits_the_anchors() -> None:

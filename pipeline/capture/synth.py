@@ -88,6 +88,9 @@ class SynthConfig:
                                   doc="lateral weight shift before the first lift-off and after the last landing")
     steady_cycles: int = param(3, min=1, max=50, doc="steady gait cycles at each speed (automatic duration)")
     accel_strides: float = param(1.0, min=0.3, max=5.0, doc="speed ramps last this many stride periods")
+    first_step_fraction: float = param(0.5, min=0.0, max=1.0, doc="the first step is at least this fraction of a stride")
+    cadence_ramp_fraction: float = param(0.3, min=0.05, max=1.0,
+                                         doc="when speeding up, the cadence ramp lasts this fraction of the speed ramp")
     first_swing: str = param("r", choices=("l", "r"), doc="the foot that lifts first")
     stride_coef: float = param(2.25, min=0.5, max=5.0, doc="S/L = stride_coef * Froude_speed**stride_exponent")
     stride_exponent: float = param(0.5, min=0.2, max=1.0, doc="Grieve's square-root relation")
@@ -298,6 +301,7 @@ class Swing:
     t_hr: float = 0.0  # heel rise (toe rocker starts)
     t_ff: float = 0.0  # foot flat after landing
     clearance_m: float = 0.0
+    target_mps: float | None = None  # the steady target speed of this stride (steady strides only)
 
     @property
     def length_m(self) -> float:
@@ -389,17 +393,22 @@ def plan_walk(cfg: SynthConfig, body: Body, profile: list[tuple[float, float]]) 
     base = [lv for lv in levels if lv[1] > 0]
     d0 = cfg.accel_strides * float(gait.period_s(v_last))
 
-    def build(d_stop: float) -> tuple[Array, Array, Array, list[tuple[float, float]], list[float]]:
+    def build(d_stop: float) -> tuple[Array, Array, Array, Array, list[tuple[float, float]]]:
         lv = base + [(t_stop_begin, 0.0)]
         ramps = [ramp(i, lv) for i in range(len(lv) - 1)] + [d_stop]
         t_end = t_stop_begin + d_stop
         t = np.arange(0.0, t_end + 10 * dt, dt)
         v, tgt = _speed_curve(t, lv, ramps)
-        return t, v, tgt, lv, ramps
+        # cadence leads the speed when speeding up (people reach their cadence within the first step and
+        # lengthen their steps as they go); it follows the speed down, so the walk can end on a short step
+        prev = [0.0] + [x[1] for x in lv[:-1]]
+        cad_ramps = [d * (cfg.cadence_ramp_fraction if x[1] > p else 1.0) for d, x, p in zip(ramps, lv, prev, strict=True)]
+        v_cad, _ = _speed_curve(t, lv, cad_ramps)
+        return t, v, v_cad, tgt, lv
 
     def total_phase(d_stop: float) -> float:
-        t, v, _, _, _ = build(d_stop)
-        return float(_integrate(t, gait.phase_rate(v))[-1])
+        t, _, v_cad, _, _ = build(d_stop)
+        return float(_integrate(t, gait.phase_rate(v_cad))[-1])
 
     # stretch the deceleration so that the last lift-off comes a quarter cycle before the stop
     lo_d, hi_d = 0.6 * d0, 1.8 * d0
@@ -416,9 +425,9 @@ def plan_walk(cfg: SynthConfig, body: Body, profile: list[tuple[float, float]]) 
             else:
                 b = mid
         d_stop = 0.5 * (a + b)
-    t, v, tgt, lv, _ramps = build(d_stop)
+    t, v, v_cad, tgt, lv = build(d_stop)
     x = _integrate(t, v)
-    phase = _integrate(t, gait.phase_rate(v))
+    phase = _integrate(t, gait.phase_rate(v_cad))
     t_stop = t_stop_begin + d_stop
     # lift-offs at every half cycle
     n_lo = int(math.floor(2.0 * phase[-1] + 1e-9)) + 1
@@ -444,6 +453,12 @@ def plan_walk(cfg: SynthConfig, body: Body, profile: list[tuple[float, float]]) 
             x_to[k] = float(np.interp(t_mid, t, x))
         else:
             x_to[k] = x_end
+    # gait initiation: the first step is at least half a steady stride (the pelvis is still slow then), but
+    # lands no further ahead of the pelvis than a steady step does (a quarter stride), or 12 % of the leg
+    if n_lo > 2:
+        s0 = float(gait.stride_m(levels[0][1]))
+        reach = float(np.interp(t_hs[0], t, x)) + max(0.25 * s0, 0.12 * leg)
+        x_to[0] = min(max(x_to[0], cfg.first_step_fraction * s0), reach, x_to[1])
     last_x = {"l": 0.0, "r": 0.0}
     swings: list[Swing] = []
     for k in range(n_lo):
@@ -495,6 +510,7 @@ def _foot_timing(plan: Plan, cfg: SynthConfig, body: Body, gait: Gait) -> None:
             if sel.any() and tgt[sel].min() > 0 and np.allclose(v[sel], tgt[sel], rtol=1e-6, atol=1e-9) \
                     and np.ptp(tgt[sel]) == 0:
                 sw.steady = True
+                sw.target_mps = float(tgt[sel][0])
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -851,6 +867,7 @@ def truth_summary(motion: Motion, cfg: SynthConfig, offsets: dict[str, tuple[str
         other = next((s for s in swings[k + 1:] if s.side != sw.side), None)
         rec: dict[str, Any] = {"side": sw.side, "start_s": sw.t_lo, "end_s": sw.t_hs,
                                "step_length_m": sw.length_m, "step_height_m": height, "steady": sw.steady,
+                               "target_speed_mps": sw.target_mps,
                                "stride_time_s": None, "speed_mps": None, "single_support_s": None,
                                "double_support_s": None, "duty_ratio": None}
         if nxt is not None and other is not None and other.t_lo < nxt.t_lo:
@@ -866,6 +883,12 @@ def truth_summary(motion: Motion, cfg: SynthConfig, offsets: dict[str, tuple[str
             "double_support_s", "duty_ratio")
     med = {k: _median([s[k] for s in pick]) for k in keys}
     spread = {k: float(np.std([s[k] for s in pick])) if pick else None for k in keys}
+    by_level = []
+    for target in sorted({s["target_speed_mps"] for s in steady}):
+        sel = [s for s in steady if s["target_speed_mps"] == target]
+        rec = {k: _median([s[k] for s in sel]) for k in keys}
+        rec.update(target_speed_mps=target, n_steps=len(sel))
+        by_level.append(rec)
     summary: dict[str, Any] = {
         "speed_mps": med["speed_mps"],
         "stride_time_s": med["stride_time_s"],
@@ -882,6 +905,7 @@ def truth_summary(motion: Motion, cfg: SynthConfig, offsets: dict[str, tuple[str
         "spread": {k: v for k, v in spread.items()},
         "trust": {k: True for k in keys},
         "n_steady_steps": len(steady),
+        "steady_by_speed": by_level,
         "definitions": {
             "step_length_m": "forward travel of one foot per swing (flat foothold to flat foothold)",
             "stride_time_s": "lift-off to the same foot's next lift-off",
@@ -889,7 +913,7 @@ def truth_summary(motion: Motion, cfg: SynthConfig, offsets: dict[str, tuple[str
             "sole": "sole_* = the point of the sole plane under the ankle centre (ankle_height_m below it)",
             "contact": "heel strike to toe-off (rockers included: the heel or toe edge is on the floor)",
             "summary": "medians over steady strides (constant target speed, ramps finished); "
-                       "all strides if none",
+                       "all strides if none; steady_by_speed: the same per target speed of a speed profile",
             "pelvis": "mid-point of the hip centres; R_pelvis = Rz(yaw) Rx(roll) Ry(pitch)",
         },
         "synth": {
