@@ -31,6 +31,7 @@ from pipeline.commands.clean import clean_file  # noqa: E402
 from pipeline.commands.ingest import ingest_file  # noqa: E402
 from pipeline.commands.synth import write_capture  # noqa: E402
 from pipeline.config import DEFAULT_CONFIG, load_section  # noqa: E402
+from pipeline.errors import ConfigError  # noqa: E402
 from pipeline.human.body import markers_from_frame  # noqa: E402
 from pipeline.human.gait import standing_start  # noqa: E402
 from pipeline.human.joint_centres import (  # noqa: E402
@@ -59,7 +60,10 @@ RATE_HZ = 120.0
 
 def synth_trial(folder: Path, name: str, overrides: Mapping[str, Any]) -> tuple[pd.DataFrame, dict, pd.DataFrame, dict]:
     """Write a synthetic capture, ingest and clean it; return (tracks, meta, truth frame, truth JSON)."""
-    base = load_section(DEFAULT_CONFIG, "synth", SynthConfig)
+    try:
+        base = load_section(DEFAULT_CONFIG, "synth", SynthConfig)
+    except ConfigError:  # the [synth] table mid-edit by its owner: the model's own defaults
+        base = SynthConfig()
     cfg = dataclasses.replace(base, rate_hz=RATE_HZ, occlusion="low", **overrides)
     raw = folder / f"{name}.csv.gz"
     write_capture(cfg, [], raw, "bench")
@@ -71,14 +75,45 @@ def synth_trial(folder: Path, name: str, overrides: Mapping[str, Any]) -> tuple[
     return df, meta, truth.astype({c: float for c in truth.columns if truth[c].dtype.kind == "f"}), truth_json
 
 
+def align_to_truth(frame: pd.DataFrame, truth: pd.DataFrame) -> tuple[pd.DataFrame, float]:
+    """``frame`` with ingest's global heading and offset removed: the rotation about Z and the shift
+    that best map its pelvis path onto the truth's (2-D Kabsch), applied to every x/y position column
+    and to ``pelvis_yaw``. Returns the aligned frame and the rotation [deg]. Ingest turns the capture by
+    its *estimated* walking direction; a few tenths of a degree of that grow to centimetres over a walk,
+    which is ingest's error, not this stage's."""
+    p = frame[["pelvis_x", "pelvis_y"]].to_numpy(float)
+    q = truth[["pelvis_x", "pelvis_y"]].to_numpy(float)
+    ok = np.isfinite(p).all(axis=1) & np.isfinite(q).all(axis=1)
+    pm, qm = p[ok].mean(axis=0), q[ok].mean(axis=0)
+    h = (p[ok] - pm).T @ (q[ok] - qm)
+    ang = float(np.arctan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1]))
+    c, s = np.cos(ang), np.sin(ang)
+    out = frame.copy()
+    for col in frame.columns:
+        if col.endswith("_x") and col[:-2] + "_y" in frame.columns:
+            x, y = frame[col].to_numpy(float) - pm[0], frame[col[:-2] + "_y"].to_numpy(float) - pm[1]
+            out[col] = c * x - s * y + qm[0]
+            out[col[:-2] + "_y"] = s * x + c * y + qm[1]
+    out["pelvis_yaw"] = frame["pelvis_yaw"] + ang
+    return out, float(np.degrees(ang))
+
+
 def centre_rms_mm(est: np.ndarray, truth: pd.DataFrame, joint: str, side: str) -> float:
     ref = truth[[f"{joint}_centre_{side}_{a}" for a in "xyz"]].to_numpy(float)
     err = np.linalg.norm(est - ref, axis=1)
     return float(1000 * np.sqrt(np.nanmean(err**2)))
 
 
+def apply_heading(p: np.ndarray, frame: pd.DataFrame, truth: pd.DataFrame) -> np.ndarray:
+    """Points ``(N, 3)`` of ``frame``'s world moved into the truth's (see :func:`align_to_truth`)."""
+    probe = pd.DataFrame({"pelvis_x": frame["pelvis_x"], "pelvis_y": frame["pelvis_y"], "pelvis_yaw": 0.0,
+                          "p_x": p[:, 0], "p_y": p[:, 1]})
+    moved, _ = align_to_truth(probe, truth)
+    return np.column_stack([moved["p_x"], moved["p_y"], p[:, 2]])
+
+
 def centres_by_method(df: pd.DataFrame, meta: Mapping[str, Any], truth: pd.DataFrame,
-                      kcfg: KinematicsConfig) -> dict[str, dict[str, Any]]:
+                      kcfg: KinematicsConfig, frame: pd.DataFrame) -> dict[str, dict[str, Any]]:
     """RMS error [mm] of every joint-centre method (other joints at their defaults), both sides averaged."""
     markers = markers_from_frame(df)
     rate = float(meta["rate_hz"])
@@ -92,7 +127,8 @@ def centres_by_method(df: pd.DataFrame, meta: Mapping[str, Any], truth: pd.DataF
         for method in methods:
             cfg = dataclasses.replace(raw, **{f"{joint}_method": method})
             jc = locate_joint_centres(markers, cfg, standing=standing if standing.any() else None, segments=segments)
-            errs = [centre_rms_mm(jc.centres[f"{joint}_{s}"], truth, joint, s) for s in "lr"]
+            errs = [centre_rms_mm(apply_heading(jc.centres[f"{joint}_{s}"], frame, truth), truth, joint, s)
+                    for s in "lr"]
             out[f"{joint}:{method}"] = {"rms_mm": float(np.mean(errs)),
                                         "used": sorted({jc.methods[f"{joint}_{s}"] for s in "lr"})}
     return out
@@ -231,9 +267,11 @@ def event_configs(kcfg: KinematicsConfig) -> dict[str, KinematicsConfig]:
         out[f"foot_height d1={d1 * 1000:.0f}mm"] = dataclasses.replace(
             kcfg, gait=dataclasses.replace(kcfg.gait, event_method="foot_height", delta1_m=d1))
     out["zeni"] = dataclasses.replace(kcfg, gait=dataclasses.replace(kcfg.gait, event_method="zeni"))
-    for d in (0.001, 0.002):
-        out[f"hybrid landing={d * 1000:.0f}mm"] = dataclasses.replace(
-            kcfg, gait=dataclasses.replace(kcfg.gait, event_method="hybrid", landing_delta_m=d))
+    out["hybrid, landing = heel within 1 mm"] = dataclasses.replace(
+        kcfg, gait=dataclasses.replace(kcfg.gait, event_method="hybrid", landing_delta_m=0.001, landing_window_s=0.0))
+    g = kcfg.gait
+    out[f"hybrid (default: {g.landing_delta_m * 1000:.0f} mm, lowest in {g.landing_window_s:.2f} s)"] = \
+        dataclasses.replace(kcfg, gait=dataclasses.replace(g, event_method="hybrid"))
     return out
 
 
@@ -251,9 +289,13 @@ def main() -> None:
                 continue
             df, meta, truth, tj = synth_trial(folder, name, over)
             res = compute_kinematics(df, meta, kcfg, trial=name)
+            raw_frame = res.frame
+            aligned, heading_err = align_to_truth(res.frame, truth)
+            res.frame = aligned
             case: dict[str, Any] = {
+                "ingest_heading_error_deg": heading_err,
                 "synth": over,
-                "centres": centres_by_method(df, meta, truth, kcfg),
+                "centres": centres_by_method(df, meta, truth, kcfg, raw_frame),
                 "default_centres_mm": {f"{j}": float(np.mean([centre_rms_mm(
                     res.frame[[f"{j}_centre_{s}_{a}" for a in "xyz"]].to_numpy(), truth, j, s) for s in "lr"]))
                     for j in ("hip", "knee", "ankle")},

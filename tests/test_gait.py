@@ -160,3 +160,30 @@ def test_standing_start_detection() -> None:
     assert 0.8 <= st.sum() / RATE <= 1.0 and st[0]
     moving = p + np.column_stack([0.5 * t, 0 * t, 0 * t])
     assert not standing_start([moving], RATE, cfg).any()
+
+
+def test_landing_at_the_heel_lowest_point_after_the_band() -> None:
+    """A heel descending at 0.3 m/s to a kink at 1.0 s then flat: the hybrid landing finds the kink."""
+    from pipeline.human.gait import refine_landings
+
+    t = np.arange(0, 2, 1 / RATE)
+    z = 0.03 + np.clip(1.0 - t, 0, None) * 0.3
+    z[t > 1.0] += 0.0005 * (t[t > 1.0] - 1.0)  # the heel settles a hair upwards as the foot rolls flat
+    contact = z < 0.05
+    (land,) = refine_landings(t, z, contact, 0.003, window_s=0.1)
+    assert abs(land - 1.0) < 0.011
+    (band,) = refine_landings(t, z, contact, 0.003)
+    assert band == pytest.approx(0.99, abs=1e-3)
+
+
+def test_no_event_where_the_foot_was_not_seen() -> None:
+    """A landing hidden in a marker gap (NaN) gives no heel strike event, and no fake swing."""
+    cfg = GaitConfig()
+    t = np.arange(0, 8, 1 / RATE)
+    heel, toe, hs, _ = _foot(t, 0.5, cfg)
+    i = int(np.searchsorted(t, hs[1]))
+    heel[i - 5:i + 5] = np.nan
+    toe[i - 5:i + 5] = np.nan
+    events, _ = events_foot_height(t, heel, toe, "l", cfg)
+    got = [e.time_s for e in events if e.kind == "heel_strike"]
+    assert len(got) == len(hs) - 1 and min(abs(g - hs[1]) for g in got) > 0.5

@@ -45,8 +45,10 @@ class GaitConfig:
                             doc="eq. (6): a shoe marker within this height of its ground height is on the ground")
     delta2_m: float = param(0.05, unit="m", min=0.0, max=2.0,
                             doc="two ground contacts are separate steps when the foot moved more than this forward")
-    landing_delta_m: float = param(0.001, unit="m", min=0.0, max=0.05,
+    landing_delta_m: float = param(0.003, unit="m", min=0.0, max=0.05,
                                    doc="hybrid: landing when the heel is within this of its stance height")
+    landing_window_s: float = param(0.1, unit="s", min=0.0, max=1.0,
+                                    doc="hybrid: > 0 = landing at the heel's lowest point this long after the band crossing")
     match_window_s: float = param(0.3, unit="s", min=0.0, max=2.0,
                                   doc="hybrid: a Zeni lift-off replaces the paper's rule's within this time")
     ground_percentile: float = param(5.0, min=0.0, max=50.0,
@@ -60,7 +62,7 @@ class GaitConfig:
     min_standing_s: float = param(0.3, unit="s", min=0.0, max=10.0, doc="shortest standing calibration")
     steady_tolerance: float = param(0.1, min=0.0, max=1.0,
                                     doc="steady steps: length and stride time within this fraction of the medians")
-    min_steps: int = param(3, min=1, max=100,
+    min_steps: int = param(2, min=1, max=100,
                            doc="fewer complete steps (swings with a stride time), both feet together -> not trusted")
 
 
@@ -233,13 +235,14 @@ def events_zeni(
     return sorted(out, key=lambda e: e.time_s)
 
 
-def refine_landings(t: Array, heel_z: Array, contact: Array, delta_m: float, search_s: float = 0.4) -> list[float]:
-    """Landing times [s]: when the heel comes within ``delta_m`` of *this stance's* lowest heel height.
+def refine_landings(t: Array, heel_z: Array, contact: Array, delta_m: float, *, window_s: float = 0.0,
+                    search_s: float = 0.4) -> list[float]:
+    """Landing times [s] from the heel's height, relative to *this stance's* lowest heel height.
 
     ``contact`` (the paper's rule) gives the stances; the heel's own minimum over each stance (and
-    ``search_s`` before it) is its ground height there, so a floor that is not level, a marker that sits
-    lower in one stance or a slow final approach of the heel do not shift the event as much as a fixed
-    band does.
+    ``search_s`` before it) is its ground height there. The landing is where the heel comes within
+    ``delta_m`` of it; with ``window_s`` > 0, the lowest heel point within ``window_s`` after that
+    crossing (the heel stops descending when it strikes; a filtered track reaches the band early).
     """
     rate = 1.0 / float(np.median(np.diff(t)))
     out = []
@@ -256,7 +259,15 @@ def refine_landings(t: Array, heel_z: Array, contact: Array, delta_m: float, sea
         j = i
         while j > a0 and not f[j] > 0:
             j -= 1
-        out.append(_crossing(t, -f, j, j + 1) if f[j] > 0 else float(t[a]))
+        tc = _crossing(t, -f, j, j + 1) if f[j] > 0 else float(t[a])
+        if window_s > 0:
+            k0 = j + 1
+            k1 = min(b, k0 + max(2, int(round(window_s * rate))))
+            w = heel_z[k0:k1]
+            if np.isfinite(w).any():
+                k = k0 + int(np.nanargmin(w))
+                tc = max(tc, _refine_peak(t, -np.nan_to_num(heel_z, nan=np.inf), k))
+        out.append(tc)
     return out
 
 
@@ -274,9 +285,13 @@ def events_hybrid(
     """Landings by the heel's arrival at its stance height (:func:`refine_landings`), lift-offs by Zeni's
     toe rule; the paper's rule (6) finds the stances both are matched to."""
     coarse, contact = events_foot_height(t, heel, toe, side, cfg, standing=standing)
-    landings = refine_landings(t, heel[:, 2], contact, cfg.landing_delta_m)
-    zeni_offs = [e.time_s for e in events_zeni(t, heel, toe, pelvis_origin, heading, side, cfg)
-                 if e.kind == "toe_off"]
+    zeni = events_zeni(t, heel, toe, pelvis_origin, heading, side, cfg)
+    if not coarse:
+        # the height rule saw no swing (a shoe marker that never leaves its band): Zeni alone
+        return zeni
+    landings = refine_landings(t, bridge_gaps(heel)[:, 2], contact, cfg.landing_delta_m,
+                               window_s=cfg.landing_window_s)
+    zeni_offs = [e.time_s for e in zeni if e.kind == "toe_off"]
     out = [Event(side, "heel_strike", x) for x in landings]
     for e in coarse:
         if e.kind != "toe_off":
