@@ -340,6 +340,8 @@ def build_library(
             raise InputError(output, "exists and is not a walklib library link; move it away first")
     versions = versions_dir(output)
     with _lock(versions):
+        for stale in versions.glob(".build-*"):  # left by a killed build (we hold the lock: nobody uses them)
+            shutil.rmtree(stale, ignore_errors=True)
         tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=versions))
         umask = os.umask(0)
         os.umask(umask)

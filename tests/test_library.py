@@ -156,9 +156,26 @@ def test_crash_during_build_leaves_old_library(tree: Path, monkeypatch: pytest.M
     assert {p.name: sha256_file(p) for p in first.version_dir.iterdir()} == before
     assert [d.name for d in library.versions_dir(tree / "library").iterdir() if d.name.startswith(".build")] == []
     monkeypatch.setattr(library, "index_row", real)
+    killed = library.versions_dir(tree / "library") / ".build-killed"  # what a SIGKILL would leave
+    (killed / "x").mkdir(parents=True)
     second = _build(tree)
+    assert not killed.exists()
     assert "z_new" in second.accepted and library.check_library(tree / "library") == []
     assert first.version_dir.is_dir()  # kept for readers that resolved it (keep_versions = 2)
+
+
+def test_concurrent_build_is_refused(tree: Path) -> None:
+    """A second build of the same library while one holds the lock raises LockedError."""
+    import fcntl
+
+    from pipeline.errors import LockedError
+
+    versions = library.versions_dir(tree / "library")
+    versions.mkdir()
+    with open(versions / ".lock", "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        with pytest.raises(LockedError):
+            _build(tree)
 
 
 def test_query_ranks_by_s_ret(tree: Path) -> None:
