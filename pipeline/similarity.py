@@ -149,7 +149,16 @@ def rank_with_ties(
     key = np.asarray(tie_key, dtype=np.float64)
     n = s.size
     k = n if top_k is None else min(int(top_k), n)
-    order = np.argsort(-s, kind="stable")
+    if k == 0:
+        return np.zeros(0, dtype=np.int64)
+    if k < n // 4:
+        # only rows scoring within the tolerance of the k-th best can reach the first k positions
+        kth = -np.partition(-s, k - 1)[k - 1]
+        cand = np.flatnonzero(s >= kth - tie_tolerance)
+        order = cand[np.argsort(-s[cand], kind="stable")]
+    else:
+        order = np.argsort(-s, kind="stable")
+    n = order.size
     s_sorted = s[order]
     out: list[NDArray[np.int64]] = []
     start, got = 0, 0
