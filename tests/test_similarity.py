@@ -67,3 +67,13 @@ def test_rank_ties_broken_by_body_distance() -> None:
 def test_rank_exact_ties_keep_row_order() -> None:
     """Equal scores and equal body distances keep row (sample id) order."""
     assert similarity.rank_with_ties([0.5, 0.5, 0.5], [0, 0, 0], tie_tolerance=0).tolist() == [0, 1, 2]
+
+
+def test_rank_top_k_equals_full_ranking() -> None:
+    """The top-k shortcut (argpartition) gives the first k of the full ranking, ties and all."""
+    rng = np.random.default_rng(3)
+    score = np.round(rng.uniform(0.5, 1.0, 5000), 3)  # many near-ties at the 1e-3 tolerance
+    key = rng.uniform(0.0, 0.2, 5000)
+    full = similarity.rank_with_ties(score, key, tie_tolerance=1e-3)
+    for k in (1, 7, 50):
+        assert similarity.rank_with_ties(score, key, tie_tolerance=1e-3, top_k=k).tolist() == full[:k].tolist()
