@@ -56,6 +56,25 @@ def bare_step_us(robot, n: int = 2000) -> float:  # type: ignore[no-untyped-def]
     return us
 
 
+def bench_query(n: int = 100_000, repeats: int = 20) -> float:
+    """Milliseconds per ``pipeline.library.query`` (top 10, with a body feature) over an n-row index."""
+    import numpy as np
+
+    from pipeline import library
+
+    rng = np.random.default_rng(0)
+    index = pd.DataFrame({"sample_id": [f"s{i:06d}" for i in range(n)],
+                          "step_length_m": rng.uniform(0.05, 0.2, n), "period_s": rng.uniform(0.7, 8.0, n),
+                          "height_m": rng.uniform(1.5, 1.9, n)})
+    index["speed_mps"] = index["step_length_m"] / index["period_s"]
+    cfg = library.LibraryConfig()
+    target = library.Target(0.2, 7.2, 0.2 / 7.2, {"height_m": 1.75})
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        library.query(index, target, weights=cfg.weights, tie_tolerance=cfg.tie_tolerance, top_k=10)
+    return (time.perf_counter() - t0) / repeats * 1000.0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("samples", nargs="*", type=Path)
@@ -114,6 +133,8 @@ def main() -> None:
           f"{dur / wall:.2f} sample s per wall s")
     print(f"bare PyBullet step + servo call (standing, 50 iterations): {us:.0f} us = {1000.0 / us:.1f}x real time; "
           f"load average {os.getloadavg()[0]:.2f}")
+    summary["query_1e5_ms"] = bench_query()
+    print(f"library query (S_ret + body tie-break, top 10) over 100000 index rows: {summary['query_1e5_ms']:.1f} ms")
     out = ROOT / "bench" / "out" / "verify.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"rows": rows, "summary": summary}, indent=2, sort_keys=True, default=str) + "\n")
