@@ -188,7 +188,22 @@ def test_margin_matches_convex_hull_on_random_polygons() -> None:
         got = B.support_margin(p, np.broadcast_to(pts, (20, 8, 2)))
         inside = d > 0
         np.testing.assert_allclose(got[inside], d[inside], atol=1e-12)
-        assert np.all(got[~inside] <= 1e-12)
+        # outside: minus the distance to the hull's boundary segments
+        v = pts[hull.vertices]
+        w = np.roll(v, -1, axis=0)
+        e = w - v
+        u = np.clip(np.einsum("pvi,vi->pv", p[:, None, :] - v, e) / (e**2).sum(axis=1), 0, 1)
+        dist = np.linalg.norm(p[:, None, :] - v - u[..., None] * e, axis=2).min(axis=1)
+        np.testing.assert_allclose(got[~inside], -dist[~inside], atol=1e-12)
+
+
+def test_margin_of_degenerate_supports() -> None:
+    """A single point or a segment has no area: the margin is minus the distance to it."""
+    seg = np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [0.0, 0.0]]])
+    assert B.support_margin(np.array([[0.5, 0.2]]), seg)[0] == pytest.approx(-0.2)
+    pt = np.array([[[1.0, 1.0], [5.0, 5.0]]])
+    got = B.support_margin(np.array([[1.0, 2.0]]), pt, np.array([[True, False]]))
+    assert got[0] == pytest.approx(-1.0)
 
 
 def test_support_margin_of_two_feet() -> None:

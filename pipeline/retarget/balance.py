@@ -7,8 +7,9 @@ API (pure functions, arrays in and out; time is the first axis; SI units, floor 
     cart_table_zmp(t, com) -> (N, 2)       ZMP of a CoM trajectory (N, 3) [m], with its vertical acceleration
     multibody_zmp(t, link_com, masses) -> (N, 2)   ZMP of point-mass links (N, L, 3) [m], (L,) [kg]
     robot_zmp(model, t, q, base_pos, base_rot=None) -> (N, 2)   multibody ZMP of the robot from its FK
-    zmp_reference(t, sole_l_xy, sole_r_xy, support, *, shape="quintic") -> (N, 2)
+    zmp_reference(t, sole_l_xy, sole_r_xy, support, *, shape="quintic", edge_shift_s=1.0) -> (N, 2)
                                           stance sole centre in single support, smooth shift in double
+    shift_profile(u, shape) -> (N,)        0 -> 1 shift shapes (quintic, cosine, linear)
     preview_gains(dt, com_height_m, cfg) -> PreviewGains         LQ preview gains (DARE, scipy)
     preview_control(t, zmp_ref, com_height_m, cfg) -> PreviewResult
                                           CoM (N, 2) + velocity + acceleration + cart-table ZMP (N, 2)
@@ -18,8 +19,9 @@ API (pure functions, arrays in and out; time is the first axis; SI units, floor 
     support_margins_of_soles(point, soles, contact, length_m, width_m) -> (N,)
     correct_pelvis(model, com_plan, pelvis_pos, soles, *, pelvis_rot=None, cfg) -> PelvisCorrection
                                           pelvis xy += planned CoM - whole-body CoM (IK of both legs), iterated
-    plan_balance(model, t, soles, support, pelvis_z, *, pelvis_rot=None, cfg) -> BalancePlan
-                                          all of it: reference -> preview -> pelvis correction -> checks
+    plan_balance(model, t, soles, support, pelvis_z, *, pelvis_rot=None, pelvis_xy0=None, zmp_ref=None,
+                 cfg) -> BalancePlan      all of it: reference -> preview -> pelvis correction ->
+                                          multi-body ZMP (dynamics-filter passes) -> margins
 
 The cart-table model (Kajita et al. 2003, "Biped walking pattern generation by using preview control of
 zero-moment point"): with CoM height z_c, ``zmp = x - z_c / g * x_ddot``. Preview control discretises it
@@ -28,7 +30,10 @@ with the CoM jerk as input (x = [c, c_dot, c_ddot], period dt), augments it with
 gains and previews the reference ``preview_horizon_s`` ahead; past the end it holds the last value (the
 robot stands still). The gains use one CoM height; when the planned height varies (the squat), the
 reference is corrected and the controller re-run ``height_iterations`` times so that the ZMP with the true
-height, ``x - z(t) x_ddot / (g + z_ddot)``, follows the reference.
+height, ``x - z(t) x_ddot / (g + z_ddot)``, follows the reference. The multi-body ZMP (every link's
+acceleration, point masses) is what the cart-table neglects; plan_balance re-plans with the reference
+shifted by their difference (Kajita's "dynamics filter") so the multi-body ZMP follows the reference too.
+Preview control needs the reference to start (and end) at rest for about the horizon: the robot standing.
 """
 
 from __future__ import annotations
@@ -40,7 +45,6 @@ import numpy as np
 import scipy.fft
 import scipy.linalg
 import scipy.signal
-from scipy.spatial import ConvexHull, QhullError
 
 from pipeline.config import param
 from pipeline.robot import kinematics as kin
@@ -55,7 +59,7 @@ class BalanceConfig:
 
     preview_horizon_s: float = param(1.6, unit="s", min=0.05, max=10.0,
                                      doc="how far ahead preview control looks at the ZMP reference")
-    zmp_error_weight: float = param(1.0, min=1e-12, doc="Q_e: weight on the integrated ZMP error (Kajita: 1)")
+    zmp_error_weight: float = param(1.0, min=1e-12, doc="Q_e: weight on the ZMP error (Kajita: 1)")
     state_weight: float = param(0.0, min=0.0, doc="Q_x: weight on the CoM state increments (Kajita: 0)")
     jerk_weight: float = param(1e-6, min=1e-15, doc="R: weight on the CoM jerk increment (Kajita: 1e-6)")
     height_iterations: int = param(3, min=0, max=20,
@@ -341,48 +345,55 @@ def foot_corners(sole_pos: np.ndarray, sole_rot: np.ndarray | None, length_m: fl
     return world[..., :2]
 
 
-def _margin_to_hull(p: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Signed distance (M,) of points p (M, 2) to the convex hull of pts (K, 2); > 0 inside."""
-    uniq = np.unique(np.round(pts, 12), axis=0)
-    try:
-        if uniq.shape[0] < 3:
-            raise ValueError("fewer than 3 distinct points")
-        hull = ConvexHull(uniq)
-    except (ValueError, QhullError):
-        hull = None
-    if hull is None:
-        # no area (a point or a segment): minus the distance to the segments between the points
-        verts = uniq
-        edges = [(verts[i], verts[j]) for i in range(len(verts)) for j in range(i + 1, len(verts))] or \
-            [(verts[0], verts[0])]
-        return -np.min([_segment_distance(p, a, b) for a, b in edges], axis=0)
-    eq = hull.equations  # n . x + c <= 0 inside, |n| = 1
-    inside = -(p @ eq[:, :2].T + eq[:, 2]).max(axis=1)
-    out = inside.copy()
-    outside = inside < 0
-    if outside.any():
-        v = uniq[hull.vertices]  # counter-clockwise in 2-D
-        w = np.roll(v, -1, axis=0)
-        d = np.min([_segment_distance(p[outside], a, b) for a, b in zip(v, w, strict=True)], axis=0)
-        out[outside] = -d
-    return out
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance (M,) of points (M, 2) to the segment a-b."""
+def _support_margin_chunk(p: np.ndarray, c: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """support_margin for one chunk of frames: p (M, 2), c (M, K, 2), v (M, K)."""
+    m, k = v.shape
+    any_valid = v.any(axis=1)
+    first = np.argmax(v, axis=1)
+    c = np.where(v[..., None], c, c[np.arange(m), first][:, None, :])  # unused corners -> a used one
+    ii, jj = np.triu_indices(k, 1)
+    a, b = c[:, ii], c[:, jj]  # (M, E, 2): every unordered corner pair
     e = b - a
-    ee = float(e @ e)
-    u = np.clip(((p - a) @ e) / ee, 0.0, 1.0) if ee > 0 else np.zeros(p.shape[0])
-    return np.linalg.norm(p - a - u[:, None] * e, axis=1)
+    length = np.hypot(e[..., 0], e[..., 1])
+    eps = 1e-12 * max(1.0, float(np.abs(c).max(initial=0.0)))
+    ok = length > eps
+    safe = np.where(ok, length, 1.0)
+    # side of every corner w.r.t. the line of each pair, as a distance [m]
+    side = _cross(e[:, :, None, :], c[:, None, :, :] - a[:, :, None, :]) / safe[..., None]  # (M, E, K)
+    left = (side >= -eps).all(axis=2) & ok  # every corner left of a -> b: a counter-clockwise hull edge
+    right = (side <= eps).all(axis=2) & ok  # every corner right: the hull edge is b -> a
+    edge = left | right
+    sign = np.where(left, 1.0, -1.0)
+    rel = p[:, None, :] - a
+    line = sign * _cross(e, rel) / safe  # > 0 on the hull's inner side of each edge line
+    inside_d = np.where(edge, line, np.inf).min(axis=1)
+    u = np.clip(np.einsum("mei,mei->me", rel, e) / safe**2, 0.0, 1.0)
+    seg = np.hypot(rel[..., 0] - u * e[..., 0], rel[..., 1] - u * e[..., 1])
+    n_edges = edge.sum(axis=1)
+    # with area (>= 3 hull edges): inside -> distance to the nearest edge line, outside -> minus the
+    # distance to the boundary; without (one point, a segment): minus the distance to it
+    to_boundary = np.where(edge, seg, np.inf).min(axis=1)
+    to_points = np.hypot(*(c - p[:, None, :]).transpose(2, 0, 1)).min(axis=1)
+    to_any_segment = np.where(ok, seg, np.inf).min(axis=1)
+    degenerate = -np.minimum(to_points, to_any_segment)
+    out = np.where(inside_d >= 0, inside_d, -to_boundary)
+    out = np.where(n_edges >= 3, out, degenerate)
+    return np.where(any_valid, out, -np.inf)
 
 
-def support_margin(point: np.ndarray, corners: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+def support_margin(point: np.ndarray, corners: np.ndarray, valid: np.ndarray | None = None, *,
+                   chunk: int = 4096) -> np.ndarray:
     """Signed distance (N,) [m] of points (N, 2) to the convex hull of corners (N, K, 2); > 0 inside.
 
     valid (N, K) bool marks the corners that count (the feet in contact); a frame without any gives -inf.
     Inside: the distance to the nearest hull edge; outside: minus the distance to the hull; no area
-    (one point, a segment): minus the distance to it. Frames sharing a support configuration (feet on
-    the ground do not move) share one hull (scipy.spatial.ConvexHull), so long plans cost a few hulls.
+    (one point, a segment): minus the distance to it. The hull edges are found among all corner pairs (a
+    pair is an edge when every corner lies on one side of it), so every frame may have its own polygon and
+    the work is vectorised (in chunks of ``chunk`` frames to bound memory).
     """
     p = np.atleast_2d(np.asarray(point, dtype=float))
     c = np.asarray(corners, dtype=float)
@@ -390,17 +401,10 @@ def support_margin(point: np.ndarray, corners: np.ndarray, valid: np.ndarray | N
         c = np.broadcast_to(c, (p.shape[0],) + c.shape)
     n, k = c.shape[:2]
     v = np.ones((n, k), dtype=bool) if valid is None else np.broadcast_to(np.asarray(valid, bool), (n, k))
-    # one key per support configuration: the valid corners (rounded to 1e-9 m), invalid ones as a sentinel
-    key = np.where(v[..., None], np.round(c, 9), np.inf).reshape(n, 2 * k)
-    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    out = np.full(n, -np.inf)
-    for g, i0 in enumerate(first):
-        sel = inverse == g
-        pts = c[i0][v[i0]]
-        if pts.shape[0] == 0:
-            continue
-        out[sel] = _margin_to_hull(p[sel], pts)
+    out = np.empty(n)
+    for i in range(0, n, chunk):
+        sl = slice(i, min(n, i + chunk))
+        out[sl] = _support_margin_chunk(p[sl], c[sl], v[sl])
     return out
 
 
