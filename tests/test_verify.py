@@ -266,6 +266,11 @@ def test_cli_writes_contract_json(robot, tmp_path: Path) -> None:  # type: ignor
     res = runner.invoke(main, ["verify", str(bad), "-o", str(tmp_path / "verified" / "bad.json")])
     assert res.exit_code == 1 and "missing column(s) knee_pitch_l" in res.output
     assert not (tmp_path / "verified" / "bad.json").exists()
+    nan = standing(robot, 0.1)
+    nan.loc[7, "hip_roll_r"] = float("nan")
+    write_parquet(nan, bad, {"robot": {"name": "gorobot2"}})
+    res = runner.invoke(main, ["verify", str(bad), "-o", str(tmp_path / "verified" / "bad.json")])
+    assert res.exit_code == 1 and "frame 7: joint hip_roll_r is not a finite number" in res.output
 
 
 def _independent_walk(robot, frame: pd.DataFrame, friction: float) -> dict[str, float]:  # type: ignore[no-untyped-def]

@@ -13,6 +13,8 @@ from pipeline.commands._common import config_option, parallel_options, run_stage
 
 def verify_file(src: Path, dst: Path, *, config_path: Path) -> list[str]:
     """Verify one sample Parquet -> its verify JSON; returns warnings (a failed verdict is one)."""
+    import numpy as np
+
     from pipeline import verify
     from pipeline.config import load_section, section_sha256
     from pipeline.errors import InputError
@@ -30,6 +32,10 @@ def verify_file(src: Path, dst: Path, *, config_path: Path) -> list[str]:
     missing = [j for j in robot.joint_names if j not in frame.columns]
     if missing or "time_s" not in frame.columns:
         raise InputError(src, f"missing column(s) {', '.join(missing or ['time_s'])} (contract: processed/samples)")
+    q = frame[list(robot.joint_names)].to_numpy(dtype=float)
+    if not np.isfinite(q).all():
+        row, col = np.argwhere(~np.isfinite(q))[0]
+        raise InputError(src, f"joint {robot.joint_names[col]} is not a finite number", frame=int(row))
     t = frame["time_s"].to_numpy()
     if len(t) < 2 or not (t[1:] > t[:-1]).all():
         bad = int((t[1:] <= t[:-1]).argmax()) + 1 if len(t) >= 2 else 0
