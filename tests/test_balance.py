@@ -250,6 +250,13 @@ def test_pelvis_correction_converges(robot: RobotModel) -> None:
     # the soles are where they were asked to be
     so = K.sole_poses(robot, res.q, res.pelvis_pos)
     np.testing.assert_allclose(so["l"].pos, soles["l"], atol=1e-9)
+    # a leaning pelvis too (the IK and the CoM use its orientation)
+    rot = K.pelvis_rotation(0.05 * s, 0.03 * np.sin(2 * np.pi * s), 0.08 + 0 * s)
+    res = B.correct_pelvis(robot, plan, pelvis, soles, pelvis_rot=rot)
+    assert res.residual_m < 1e-6
+    so = K.sole_poses(robot, res.q, res.pelvis_pos, rot)
+    np.testing.assert_allclose(so["r"].pos, soles["r"], atol=1e-9)
+    np.testing.assert_allclose(so["r"].rot, np.broadcast_to(np.eye(3), (n, 3, 3)), atol=1e-9)
 
 
 # ----------------------------------------------------------------------------------- the whole plan

@@ -62,7 +62,7 @@ def _pybullet_frames(model: RobotModel, q: np.ndarray, base_pos: np.ndarray, bas
 
 
 def test_fk_matches_pybullet(robot: RobotModel) -> None:
-    """Every link's frame from our FK equals PyBullet's on the same URDF to 1e-9 m / 1e-9, for a moved base."""
+    """Every link's frame and CoM from our FK equal PyBullet's on the same URDF to 1e-9 m / 1e-9, moved base."""
     rng = np.random.default_rng(3)
     quat = rng.normal(size=4)
     quat /= np.linalg.norm(quat)
@@ -72,7 +72,9 @@ def test_fk_matches_pybullet(robot: RobotModel) -> None:
     for q in _random_q(robot, 4, seed=11):
         pb = _pybullet_frames(robot, q, base_pos, quat)
         frames = K.link_transforms(robot, q, base_pos, base_rot)
+        coms = K.link_coms(robot, q, base_pos, base_rot)
         assert set(pb) == set(robot.link_names)
+        worst = max(worst, max(float(np.abs(coms[i] - pb[lk.name][0]).max()) for i, lk in enumerate(robot.links)))
         for lk in robot.links:
             t = frames[robot.link_index(lk.name)]
             com = t[:3, :3] @ lk.com_m + t[:3, 3]  # the URDFs' inertial frames carry no rotation

@@ -125,9 +125,7 @@ def multibody_zmp(t: np.ndarray, link_com: np.ndarray, masses: np.ndarray, *,
 def robot_zmp(model: RobotModel, t: np.ndarray, q: np.ndarray, base_pos: np.ndarray,
               base_rot: np.ndarray | None = None, *, gravity_mps2: float = GRAVITY_MPS2) -> np.ndarray:
     """Multi-body ZMP (N, 2) [m] of the robot: joint angles q (N, 12) [rad], base pose in the world."""
-    frames = kin.link_transforms(model, q, base_pos, base_rot)
-    coms = np.stack([lk.com_m for lk in model.links])
-    link_com = np.einsum("nlij,lj->nli", frames[..., :3, :3], coms) + frames[..., :3, 3]
+    link_com = kin.link_coms(model, q, base_pos, base_rot)
     masses = np.array([lk.mass_kg for lk in model.links])
     return multibody_zmp(t, link_com, masses, gravity_mps2=gravity_mps2)
 
@@ -280,12 +278,16 @@ def _run_preview(g: PreviewGains, ref: np.ndarray, x0: np.ndarray) -> np.ndarray
     length = min(n, int(np.ceil(np.log(1e-16) / np.log(rho))) + 1)
     xi0 = np.zeros((4, d))
     xi0[:3] = x0
-    # impulse responses M^k N and free response M^k xi0, k = 0 .. length-1
+    # impulse responses M^k N and free response M^k xi0, k = 0 .. length-1, by doubling:
+    # resp[2^j : 2^(j+1)] = M^(2^j) resp[0 : 2^j]
     resp = np.empty((length, 4, 2 + d))
-    v = np.concatenate([nn, xi0], axis=1)
-    for k in range(length):
-        resp[k] = v
-        v = m @ v
+    resp[0] = np.concatenate([nn, xi0], axis=1)
+    filled, power = 1, m.copy()
+    while filled < length:
+        take = min(filled, length - filled)
+        resp[filled:filled + take] = power @ resp[:take]
+        filled += take
+        power = power @ power
     states = np.zeros((n, 3, d))
     states[:length] += resp[:, :3, 2:]
     size = scipy.fft.next_fast_len(n + length - 1, real=True)

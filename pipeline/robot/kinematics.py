@@ -11,6 +11,7 @@ API (q is (N, 12) [rad] in ``model.roles`` order, or (12,) for one pose; outputs
     legs_ik(model, sole_l_pos, sole_r_pos, sole_l_rot=None, sole_r_rot=None, *, pelvis_pos=None,
             pelvis_rot=None) -> (N, 12)                        both legs, ``model.roles`` order
     centre_of_mass(model, q, base_pos=None, base_rot=None) -> (N, 3)   whole-body CoM [m] from URDF masses
+    link_coms(model, q, base_pos=None, base_rot=None) -> (N, L, 3)     every link's CoM [m]
     rot_x(a), rot_y(a), rot_z(a) -> (..., 3, 3);  pelvis_rotation(yaw, roll, pitch) = Rz Rx Ry (contracts)
     Pose                                             NamedTuple(pos (N, 3) [m], rot (N, 3, 3))
 
@@ -40,8 +41,8 @@ from pipeline.errors import UnreachableError
 from pipeline.robot.model import JOINT_TYPES, ROLES, SIDES, RobotModel
 
 __all__ = [
-    "Pose", "centre_of_mass", "leg_ik", "legs_ik", "link_pose", "link_transforms", "pelvis_rotation",
-    "rot_x", "rot_y", "rot_z", "sole_poses",
+    "Pose", "centre_of_mass", "leg_ik", "legs_ik", "link_coms", "link_pose", "link_transforms",
+    "pelvis_rotation", "rot_x", "rot_y", "rot_z", "sole_poses",
 ]
 
 
@@ -250,6 +251,21 @@ def sole_poses(model: RobotModel, q: np.ndarray, base_pos: np.ndarray | None = N
         rot = _stack_rot(_mm(r, _consts(leg.foot_rot0.T)), n)
         out[side] = Pose(pos[0], rot[0]) if single else Pose(pos, rot)
     return out
+
+
+def link_coms(model: RobotModel, q: np.ndarray, base_pos: np.ndarray | None = None,
+              base_rot: np.ndarray | None = None) -> np.ndarray:
+    """Every link's centre of mass (N, L, 3) [m], links in ``model.link_names`` order."""
+    q2, single = _as_q(q)
+    n = q2.shape[0]
+    frames = _chain(model, q2, base_pos, base_rot)
+    out = np.empty((n, len(model.links), 3))
+    for i, lk in enumerate(model.links):
+        r, p = frames[lk.name]
+        c = _mv(r, [float(x) for x in lk.com_m])
+        for a in range(3):
+            out[:, i, a] = _add(p[a], c[a])
+    return out[0] if single else out
 
 
 def centre_of_mass(model: RobotModel, q: np.ndarray, base_pos: np.ndarray | None = None,
