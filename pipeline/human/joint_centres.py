@@ -69,7 +69,7 @@ class JointCentreConfig:
                                   doc="marker noise for the sphere fit's bias compensation; 0 = estimate from residuals")
     min_spread_m: float = param(0.005, unit="m", min=0.0, max=0.5,
                                 doc="a fit needs the markers to spread at least this much (RMS) in its weakest direction")
-    min_hinge_spread_m: float = param(0.003, unit="m", min=0.0, max=0.5,
+    min_hinge_spread_m: float = param(0.0015, unit="m", min=0.0, max=0.5,
                                       doc="the functional (hinge) axis needs the child markers' arcs to bulge this "
                                           "much (RMS, the arc's narrow direction)")
     max_fit_error_m: float = param(0.03, unit="m", min=0.001, max=0.5,
