@@ -21,6 +21,8 @@ synth -o raw/p182_v012.csv.gz --height-m 1.82 --speed-mps 0.12 --rate-hz 120 --s
 synth -o raw/p155_v016.csv.gz --height-m 1.55 --speed-mps 0.16 --rate-hz 120 --seed 5 --occlusion none --first-swing l
 synth -o raw/p190_v022.csv.gz --height-m 1.90 --speed-mps 0.22 --rate-hz 120 --seed 6 --occlusion low --heading-deg -60
 synth -o raw/p172_v028.csv.gz --height-m 1.72 --speed-mps 0.28 --rate-hz 120 --seed 7 --occlusion high
+synth -o raw/p185_v018.csv.gz --height-m 1.85 --speed-mps 0.18 --rate-hz 120 --seed 10 --occlusion low
+synth -o raw/p176_v032.csv.gz --height-m 1.76 --speed-mps 0.32 --rate-hz 120 --seed 11 --occlusion medium --first-swing l
 # normal walking
 synth -o raw/p180_v110.csv.gz --height-m 1.80 --speed-mps 1.10 --rate-hz 240 --seed 8 --occlusion low
 synth -o raw/p158_v130.csv.gz --height-m 1.58 --speed-mps 1.30 --rate-hz 240 --seed 9 --occlusion medium --heading-deg 120
