@@ -325,3 +325,28 @@ def test_fast_closed_loop_equals_the_step_by_step_loop() -> None:
         s += g.c @ x - ref[k]
         u = -g.gi * s - g.gx @ x + g.gd @ padded[k + 1:k + 1 + g.gd.size]
         x = g.a @ x + np.outer(g.b, u)
+
+
+def test_multibody_zmp_spin_momentum() -> None:
+    """A body spinning up about y (L_y = I alpha t) shifts the ZMP by -I alpha / (m g); about x by +."""
+    t = np.arange(0.0, 1.0, 0.01)
+    pos = np.tile([0.1, 0.0, 0.4], (t.size, 1))[:, None, :]
+    i_alpha = 0.5  # N m
+    spin = np.stack([0 * t, i_alpha * t, 0 * t], axis=1)
+    zmp = B.multibody_zmp(t, pos, np.array([2.0]), spin_momentum=spin)
+    np.testing.assert_allclose(zmp[:, 0], 0.1 - i_alpha / (2.0 * G), atol=1e-12)
+    zmp = B.multibody_zmp(t, pos, np.array([2.0]), spin_momentum=spin[:, [1, 0, 2]])
+    np.testing.assert_allclose(zmp[:, 1], i_alpha / (2.0 * G), atol=1e-12)
+
+
+def test_spin_momentum_of_a_turning_trunk() -> None:
+    """The robot turning about z at a constant rate has spin momentum sum(I_zz) * rate about z."""
+    m = load_robot("gorobot2")
+    t = np.arange(0.0, 0.5, 0.005)
+    rate = 0.4
+    rot = K.rot_z(rate * t)
+    spin = B.spin_momentum(m, t, np.zeros((t.size, 12)), np.zeros((t.size, 3)), rot)
+    # about the vertical axis through each link's own CoM: the sum of the links' I_zz
+    izz = sum(lk.inertia_kg_m2[2, 2] for lk in m.links)
+    np.testing.assert_allclose(spin[:, 2], izz * rate, rtol=1e-4)
+    np.testing.assert_allclose(spin[:, :2], 0.0, atol=1e-12)

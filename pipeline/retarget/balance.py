@@ -5,8 +5,9 @@ the plan.
 API (pure functions, arrays in and out; time is the first axis; SI units, floor at z = 0):
     BalanceConfig                         ``[retarget.balance]`` of configs/pipeline.toml (frozen)
     cart_table_zmp(t, com) -> (N, 2)       ZMP of a CoM trajectory (N, 3) [m], with its vertical acceleration
-    multibody_zmp(t, link_com, masses) -> (N, 2)   ZMP of point-mass links (N, L, 3) [m], (L,) [kg]
-    robot_zmp(model, t, q, base_pos, base_rot=None) -> (N, 2)   multibody ZMP of the robot from its FK
+    multibody_zmp(t, link_com, masses, *, spin_momentum=None) -> (N, 2)   ZMP of bodies (N, L, 3) [m], (L,) [kg]
+    spin_momentum(model, t, q, base_pos, base_rot=None) -> (N, 3)  links' angular momentum about their CoMs
+    robot_zmp(model, t, q, base_pos, base_rot=None, *, rotational=True) -> (N, 2)  multi-body ZMP from the FK
     zmp_reference(t, sole_l_xy, sole_r_xy, support, *, shape="quintic", edge_shift_s=1.0) -> (N, 2)
                                           stance sole centre in single support, smooth shift in double
     shift_profile(u, shape) -> (N,)        0 -> 1 shift shapes (quintic, cosine, linear)
@@ -31,7 +32,7 @@ gains and previews the reference ``preview_horizon_s`` ahead; past the end it ho
 robot stands still). The gains use one CoM height; when the planned height varies (the squat), the
 reference is corrected and the controller re-run ``height_iterations`` times so that the ZMP with the true
 height, ``x - z(t) x_ddot / (g + z_ddot)``, follows the reference. The multi-body ZMP (every link's
-acceleration, point masses) is what the cart-table neglects; plan_balance re-plans with the reference
+mass, acceleration and inertia) is what the cart-table neglects; plan_balance re-plans with the reference
 shifted by their difference (Kajita's "dynamics filter") so the multi-body ZMP follows the reference too.
 Preview control needs the reference to start (and end) at rest for about the horizon: the robot standing.
 """
@@ -106,12 +107,13 @@ def cart_table_zmp(t: np.ndarray, com: np.ndarray, *, gravity_mps2: float = GRAV
 
 
 def multibody_zmp(t: np.ndarray, link_com: np.ndarray, masses: np.ndarray, *,
-                  gravity_mps2: float = GRAVITY_MPS2) -> np.ndarray:
-    """ZMP (N, 2) [m] of a set of point masses: link CoMs (N, L, 3) [m], masses (L,) [kg].
+                  spin_momentum: np.ndarray | None = None, gravity_mps2: float = GRAVITY_MPS2) -> np.ndarray:
+    """ZMP (N, 2) [m] of a set of bodies: link CoMs (N, L, 3) [m], masses (L,) [kg].
 
-    ``zmp_x = sum m (x (z_ddot + g) - z x_ddot) / sum m (z_ddot + g)`` (and y alike). The links' own
-    rotational inertia is left out (for GOROBOT-II's slender legs and slowly turning trunk it is a
-    fraction of a millimetre of ZMP).
+    ``zmp_x = (sum m (x (z_ddot + g) - z x_ddot) - Ldot_y) / sum m (z_ddot + g)``,
+    ``zmp_y = (sum m (y (z_ddot + g) - z y_ddot) + Ldot_x) / sum m (z_ddot + g)``, with L (N, 3) [kg m^2/s]
+    the bodies' angular momentum about their own CoMs (``spin_momentum``; None = point masses).
+    Derivatives by second-order central differences.
     """
     dt = _dt(t)
     p = np.asarray(link_com, dtype=float)
@@ -119,15 +121,48 @@ def multibody_zmp(t: np.ndarray, link_com: np.ndarray, masses: np.ndarray, *,
     acc = np.gradient(np.gradient(p, dt, axis=0, edge_order=2), dt, axis=0, edge_order=2)
     fz = (acc[..., 2] + gravity_mps2) * m  # (N, L)
     num = (p[..., :2] * fz[..., None] - p[..., 2:3] * acc[..., :2] * m[:, None]).sum(axis=1)
+    if spin_momentum is not None:
+        ldot = np.gradient(np.asarray(spin_momentum, dtype=float), dt, axis=0, edge_order=2)
+        num[:, 0] -= ldot[:, 1]
+        num[:, 1] += ldot[:, 0]
     return num / fz.sum(axis=1)[:, None]
 
 
+def spin_momentum(model: RobotModel, t: np.ndarray, q: np.ndarray, base_pos: np.ndarray,
+                  base_rot: np.ndarray | None = None) -> np.ndarray:
+    """Sum over links of the angular momentum about each link's own CoM, (N, 3) [kg m^2/s].
+
+    ``L_i = R_i I_i R_i^T omega_i`` with omega_i from the finite-difference rotation rate
+    (``omega^ = R_dot R^T``); the orbital part (m c x c_dot) is in multibody_zmp's point-mass terms.
+    """
+    dt = _dt(t)
+    frames = kin.link_transforms(model, q, base_pos, base_rot)
+    rot = frames[..., :3, :3]  # (N, L, 3, 3)
+    rdot = np.gradient(rot, dt, axis=0, edge_order=2)
+
+    def w(i: int, j: int) -> np.ndarray:  # (R_dot R^T)_ij, (N, L)
+        return (rdot[..., i, :] * rot[..., j, :]).sum(axis=-1)
+
+    omega = [0.5 * (w(2, 1) - w(1, 2)), 0.5 * (w(0, 2) - w(2, 0)), 0.5 * (w(1, 0) - w(0, 1))]
+    inertia = np.stack([lk.inertia_kg_m2 for lk in model.links])  # (L, 3, 3), link axes
+    # L = R I R^T omega, entry-wise over (N, L) (batched 3x3 products are slow in numpy)
+    body = [sum(rot[..., i, j] * omega[i] for i in range(3)) for j in range(3)]
+    ib = [sum(inertia[:, j, k] * body[k] for k in range(3)) for j in range(3)]
+    spin = np.stack([sum(rot[..., i, j] * ib[j] for j in range(3)) for i in range(3)], axis=-1)  # (N, L, 3)
+    return spin.sum(axis=1)
+
+
 def robot_zmp(model: RobotModel, t: np.ndarray, q: np.ndarray, base_pos: np.ndarray,
-              base_rot: np.ndarray | None = None, *, gravity_mps2: float = GRAVITY_MPS2) -> np.ndarray:
-    """Multi-body ZMP (N, 2) [m] of the robot: joint angles q (N, 12) [rad], base pose in the world."""
+              base_rot: np.ndarray | None = None, *, rotational: bool = True,
+              gravity_mps2: float = GRAVITY_MPS2) -> np.ndarray:
+    """Multi-body ZMP (N, 2) [m] of the robot: joint angles q (N, 12) [rad], base pose in the world.
+
+    Every link's mass and acceleration, and (``rotational``) its inertia's spin momentum rate.
+    """
     link_com = kin.link_coms(model, q, base_pos, base_rot)
     masses = np.array([lk.mass_kg for lk in model.links])
-    return multibody_zmp(t, link_com, masses, gravity_mps2=gravity_mps2)
+    spin = spin_momentum(model, t, q, base_pos, base_rot) if rotational else None
+    return multibody_zmp(t, link_com, masses, spin_momentum=spin, gravity_mps2=gravity_mps2)
 
 
 # ------------------------------------------------------------------------------------- ZMP reference
