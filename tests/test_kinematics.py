@@ -184,6 +184,16 @@ def test_turning_is_not_trusted(synth_walk: dict[str, Any]) -> None:
     assert res.summary["stride_time_s"] is not None
 
 
+def test_heel_missing_throughout_is_said(synth_walk: dict[str, Any]) -> None:
+    """Without the left heel marker the events come from the toe alone, and trust says so."""
+    df, meta = read_parquet(synth_walk["tracks"])
+    df = df.drop(columns=[c for c in df.columns if c.startswith("heel_l_")])
+    cfg = load_section(DEFAULT_CONFIG, "kinematics", KinematicsConfig)
+    res = compute_kinematics(df, meta, cfg, trial="t")
+    assert "heel_l missing throughout" in res.summary["trust"]["events"]
+    assert any(e["side"] == "l" for e in res.summary["events"])
+
+
 def test_missing_pelvis_is_one_line_error(synth_walk: dict[str, Any], tmp_path: Path) -> None:
     """Tracks without the ASIS markers: one error line naming the marker, exit 1, no output file."""
     df, meta = read_parquet(synth_walk["tracks"])
@@ -270,7 +280,11 @@ def test_real_trials_are_consistent(shared_data: Path, tmp_path: Path, rel: str)
     t1 = max(st["start_s"] + st["stride_time_s"] for st in steady)
     t = df["time_s"].to_numpy()
     names = [m for m in ("asis_l", "asis_r", "psis_l", "psis_r", "sacrum") if f"{m}_x" in df.columns]
-    centroid = np.nanmean(np.stack([df[[f"{m}_x", f"{m}_y"]].to_numpy() for m in names]), axis=0)
+    stack = np.stack([df[[f"{m}_x", f"{m}_y"]].to_numpy() for m in names])
+    # the centroid of the markers seen in each frame (NaN where none is)
+    seen = np.isfinite(stack)
+    with np.errstate(invalid="ignore"):
+        centroid = np.where(seen, stack, 0.0).sum(axis=0) / seen.sum(axis=0)
     ok = np.flatnonzero(np.isfinite(centroid).all(axis=1))
     i0 = ok[np.searchsorted(ok, np.searchsorted(t, t0))]
     i1 = ok[np.searchsorted(ok, np.searchsorted(t, t1), side="right") - 1]

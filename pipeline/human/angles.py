@@ -23,7 +23,7 @@ from collections.abc import Mapping
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipeline.human.body import Array, frame_from_axes, frame_from_y, unit
+from pipeline.human.body import Array, frame_from_axes, frame_from_y
 
 ANGLE_NAMES = ("hip_yaw", "hip_roll", "hip_pitch", "knee_pitch", "ankle_pitch", "ankle_roll")
 SEGMENTS = ("pelvis", "thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")
@@ -192,11 +192,3 @@ def chain_rotations(angles: Mapping[str, Array], side: str) -> dict[str, Array]:
     shank = thigh @ rot_y(angles[f"knee_pitch_{s}"])
     foot = shank @ rot_y(angles[f"ankle_pitch_{s}"]) @ rot_x(angles[f"ankle_roll_{s}"])
     return {f"thigh_{s}": thigh, f"shank_{s}": shank, f"foot_{s}": foot}
-
-
-def unit_axes_left(lateral: Array, medial: Array | None, side: str) -> Array:
-    """A lateral/medial marker pair's axis pointing to the person's left ``(N, 3)``."""
-    if medial is None:
-        raise ValueError("needs both markers")
-    v = lateral - medial
-    return unit(v if side == "l" else -v)

@@ -28,6 +28,8 @@ import numpy as np
 from pipeline.config import param
 from pipeline.human.body import (
     Array,
+    frame_from_y,
+    pelvis_points,
     pelvis_marker_frame,
     rigid_frames,
     to_local,
@@ -306,20 +308,17 @@ def canonical_segments(names: Sequence[str]) -> dict[str, list[str]]:
 
 def _side_markers(markers: Mapping[str, Array], segment: str, side: str,
                   segments: Mapping[str, Sequence[str]] | None = None) -> dict[str, Array]:
-    names = list(SEGMENT_MARKERS[segment])
-    out = {m: markers[f"{m}_{side}"] for m in names if f"{m}_{side}" in markers}
+    """Trajectories of the markers on one segment of one side, by marker name: the canonical ones, then
+    the marker set's others (cluster markers)."""
+    names = [f"{role}_{side}" for role in SEGMENT_MARKERS[segment]]
     if segments is not None:
-        for m in segments.get(f"{segment}_{side}", ()):
-            if m in markers and m not in out and f"{m}" not in {f"{k}_{side}" for k in out}:
-                out[m] = markers[m]
-    return out
+        names += [m for m in segments.get(f"{segment}_{side}", ()) if m not in names]
+    return {m: markers[m] for m in names if m in markers}
 
 
 def _two_point_frames(top: Array, bottom: Array, left: Array) -> tuple[Array, Array]:
     """A segment frame from its two ends and a left direction, when it has too few markers for a rigid fit:
     z along the segment, y the left direction made orthogonal to it."""
-    from pipeline.human.body import frame_from_y
-
     return frame_from_y(left, top - bottom), top
 
 
@@ -378,8 +377,6 @@ def _hip(markers: Mapping[str, Array], side: str, cfg: JointCentreConfig,
 
 def pelvis_points_local(markers: Mapping[str, Array], pelvis: tuple[Array, Array]) -> dict[str, Array]:
     """Median position of each pelvis point (ASIS pair, posterior) in the pelvis frame ``(3,)`` [m]."""
-    from pipeline.human.body import pelvis_points
-
     rp, op = pelvis
     return {k: np.nanmedian(to_local(rp, op, v), axis=0) for k, v in pelvis_points(markers).items()}
 
