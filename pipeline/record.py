@@ -62,7 +62,9 @@ class RecordConfig:
     """``[record]`` of configs/pipeline.toml: how recordings look."""
 
     max_rate_hz: float = param(120.0, unit="Hz", min=1.0, max=10000.0,
-                               doc="3-D views of a trial are decimated to at most this rate")
+                               doc="3-D views (markers, skeleton, robot, plan) are decimated to at most this rate")
+    series_max_rate_hz: float = param(250.0, unit="Hz", min=1.0, max=10000.0,
+                                      doc="time series (angles, ZMP, error) are decimated to at most this rate")
     marker_radius_m: float = param(0.008, unit="m", min=0.0, max=0.1, doc="marker point radius")
     joint_radius_m: float = param(0.018, unit="m", min=0.0, max=0.1, doc="joint-centre point radius")
     line_radius_m: float = param(0.006, unit="m", min=0.0, max=0.1, doc="stick-figure line radius")
@@ -79,24 +81,70 @@ def save_recording(
     build: Callable[[Any], Mapping[str, int] | None],
     *,
     recording_id: str,
+    blueprint: Any | None = None,
 ) -> Mapping[str, int]:
     """Write one ``.rrd``: an explicit stream saved to a temp file, ``build(rec)`` logs, then rename.
 
-    Returns what ``build`` returned (rows per entity). The stream is disconnected before the rename,
-    which writes the footer (``rerun rrd verify`` fails on a footer-less file).
+    ``blueprint`` (see :func:`blueprint`) is stored as the file's default layout. Returns what ``build``
+    returned (rows per entity). The stream is disconnected before the rename, which writes the footer
+    (``rerun rrd verify`` fails on a footer-less file).
     """
     import rerun as rr
 
     with atomic_path(target) as tmp:
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
         try:
-            rec.save(tmp)
+            rec.save(tmp, default_blueprint=blueprint)
             counts = build(rec) or {}
             rec.flush()
         finally:
             rec.disconnect()
         os.chmod(tmp, 0o644)  # mkstemp makes it private; a recording is for everyone who reads reports/
     return counts
+
+
+def scene_view(points: np.ndarray, *, min_size_m: float = 0.5) -> tuple[np.ndarray, float] | None:
+    """(centre [m], size [m]) of the finite points (K, 3) of a scene, for the default camera."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if not len(pts):
+        return None
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    return 0.5 * (lo + hi), float(max(min_size_m, np.max(hi - lo)))
+
+
+TRACKED = {"trial": "/world/human/joints", "sample": "/world/plan/com", "follow": "/world/person/position"}
+
+
+def blueprint(kind: str, view: tuple[np.ndarray, float] | None = None) -> Any:
+    """The default viewer layout of a recording kind (``trial``, ``sample``, ``follow``): the 3-D world
+    large on the left, the plots grouped per folder on the right, the text below.
+
+    The camera follows the walker (``TRACKED``), starting from the right-front side of ``view`` =
+    (centre, size) of the first moments (see :func:`scene_view`).
+    """
+    import rerun.blueprint as rrb
+
+    eye = None
+    if view is not None:
+        centre, size = view
+        eye = rrb.archetypes.EyeControls3D(look_target=centre, position=centre + size * np.array([0.6, -2.2, 0.9]),
+                                           eye_up=(0.0, 0.0, 1.0), tracking_entity=TRACKED.get(kind))
+    world = rrb.Spatial3DView(origin="/", contents=["/world/**"], name="world", eye_controls=eye)
+    if kind == "trial":
+        plots = rrb.Tabs(rrb.TimeSeriesView(origin="/plots/angles_deg", name="joint angles [deg]"),
+                         rrb.TimeSeriesView(origin="/plots/contact", name="foot contact"))
+    elif kind == "sample":
+        plots = rrb.Tabs(rrb.TimeSeriesView(origin="/plots/joints_deg", name="joint angles [deg]"),
+                         rrb.TimeSeriesView(origin="/plots", contents=["/plots/zmp/**", "/plots/cop/**"],
+                                            name="ZMP plan vs CoP [m]"))
+    else:
+        plots = rrb.Vertical(rrb.TimeSeriesView(origin="/plots/error_mm", name="following error [mm]"),
+                             rrb.TimeSeriesView(origin="/plots/position_m", name="forward position [m]"))
+    texts = rrb.Tabs(rrb.TextLogView(origin="/", contents=["/events", "/follow/**"], name="events"),
+                     rrb.TextDocumentView(origin="/summary", name="summary"))
+    return rrb.Blueprint(rrb.Horizontal(world, rrb.Vertical(plots, texts, row_shares=[2, 1]), column_shares=[3, 2]),
+                         collapse_panels=False)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -146,10 +194,13 @@ def _send_points(rec: Any, path: str, times: Sequence[Any], flat: np.ndarray, le
     return len(lengths)
 
 
-def _send_series(rec: Any, path: str, time_s: np.ndarray, values: np.ndarray, *, name: str,
+def _send_series(rec: Any, max_rate_hz: float, path: str, time_s: np.ndarray, values: np.ndarray, *, name: str,
                  colour: tuple[int, int, int] | None = None) -> int:
+    """A scalar series (decimated to at most ``max_rate_hz``; NaN samples left out), styled once."""
     import rerun as rr
 
+    k = decimation_step(np.asarray(time_s, dtype=float), max_rate_hz)
+    time_s, values = np.asarray(time_s, dtype=float)[::k], np.asarray(values, dtype=float)[::k]
     ok = np.isfinite(values)
     rec.log(path, rr.SeriesLines(names=name, colors=[colour] if colour else None), static=True)
     rec.send_columns(path, indexes=[rr.TimeColumn(TIME, duration=time_s[ok])],
@@ -298,11 +349,11 @@ def _log_kinematics(rec: Any, kin: pd.DataFrame, cfg: RecordConfig) -> dict[str,
             name = f"{j}_{s}"
             if name in kin:
                 counts[f"plots/angles_deg/{name}"] = _send_series(
-                    rec, f"plots/angles_deg/{name}", time_s, np.degrees(kin[name].to_numpy(dtype=float)),
+                    rec, cfg.series_max_rate_hz, f"plots/angles_deg/{name}", time_s, np.degrees(kin[name].to_numpy(dtype=float)),
                     name=f"{name} [deg]", colour=SIDE_COLOURS[s])
         if f"contact_{s}" in kin:
             counts[f"plots/contact/{s}"] = _send_series(
-                rec, f"plots/contact/{s}", time_s, kin[f"contact_{s}"].to_numpy(dtype=float),
+                rec, cfg.series_max_rate_hz, f"plots/contact/{s}", time_s, kin[f"contact_{s}"].to_numpy(dtype=float),
                 name=f"foot {s} on the ground", colour=SIDE_COLOURS[s])
     return counts
 
@@ -567,6 +618,9 @@ def log_sample(
         raise InputError("<sample>", "no time_s column")
     counts: dict[str, int] = {}
     _log_view(rec)
+    full = sample
+    full_t = full["time_s"].to_numpy(dtype=float)
+    sample = full.iloc[::decimation_step(full_t, cfg.max_rate_hz)].reset_index(drop=True)
     time_s = sample["time_s"].to_numpy(dtype=float)
     n = len(sample)
     tree = rru.UrdfTree.from_file_path(robot.urdf)
@@ -598,8 +652,10 @@ def log_sample(
                          columns=rr.Points3D.columns(positions=zmp, radii=np.full(n, 0.015, dtype=np.float32),
                                                      colors=np.tile([0, 200, 255], (n, 1)).astype(np.uint8)))
         counts["world/plan/zmp"] = n
-        counts["plots/zmp/x"] = _send_series(rec, "plots/zmp/x", time_s, zmp[:, 0], name="planned ZMP x [m]")
-        counts["plots/zmp/y"] = _send_series(rec, "plots/zmp/y", time_s, zmp[:, 1], name="planned ZMP y [m]")
+        counts["plots/zmp/x"] = _send_series(rec, cfg.series_max_rate_hz, "plots/zmp/x", full_t,
+                                             full["zmp_x_m"].to_numpy(dtype=float), name="planned ZMP x [m]")
+        counts["plots/zmp/y"] = _send_series(rec, cfg.series_max_rate_hz, "plots/zmp/y", full_t,
+                                             full["zmp_y_m"].to_numpy(dtype=float), name="planned ZMP y [m]")
     if cols(*[f"sole_{s}_{a}_m" for s in SIDES for a in "xyz"]):
         soles_w = np.stack([sample[[f"sole_{s}_{a}_m" for a in "xyz"]].to_numpy(dtype=float) for s in SIDES], axis=1)
         flat, lengths = _points_by_row(soles_w, np.ones((n, 2), dtype=bool))
@@ -619,17 +675,18 @@ def log_sample(
                              radii=np.full(m, 0.012, dtype=np.float32),
                              colors=np.tile([255, 0, 160], (m, 1)).astype(np.uint8)))
         counts["world/verify/cop"] = m
-        counts["plots/cop/x"] = _send_series(rec, "plots/cop/x", cop["time_s"].to_numpy(), cop["x_m"].to_numpy(),
+        counts["plots/cop/x"] = _send_series(rec, cfg.series_max_rate_hz, "plots/cop/x", cop["time_s"].to_numpy(), cop["x_m"].to_numpy(),
                                              name="measured CoP x [m]", colour=(255, 0, 160))
-        counts["plots/cop/y"] = _send_series(rec, "plots/cop/y", cop["time_s"].to_numpy(), cop["y_m"].to_numpy(),
+        counts["plots/cop/y"] = _send_series(rec, cfg.series_max_rate_hz, "plots/cop/y", cop["time_s"].to_numpy(), cop["y_m"].to_numpy(),
                                              name="measured CoP y [m]", colour=(255, 0, 160))
     for j in joints:
-        counts[f"plots/joints_deg/{j}"] = _send_series(rec, f"plots/joints_deg/{j}", time_s, np.degrees(angles[j]),
+        counts[f"plots/joints_deg/{j}"] = _send_series(rec, cfg.series_max_rate_hz, f"plots/joints_deg/{j}", full_t,
+                                                       np.degrees(full[j].to_numpy(dtype=float)),
                                                        name=f"{j} [deg]")
-    if "phase" in sample:
-        phase = sample["phase"].astype(str).to_numpy()
+    if "phase" in full:
+        phase = full["phase"].astype(str).to_numpy()
         change = np.flatnonzero(np.r_[True, phase[1:] != phase[:-1]])
-        counts["events"] = _send_text(rec, "events", time_s[change], [f"phase {phase[i]}" for i in change])
+        counts["events"] = _send_text(rec, "events", full_t[change], [f"phase {phase[i]}" for i in change])
     text = _markdown_table("Robot walking parameters", dict((meta or {}).get("params") or {}))
     text += f"\nsource trial: {(meta or {}).get('source_trial', '?')}\n"
     if verified:
@@ -718,12 +775,12 @@ def log_follow(
         counts["world/robot/position"] = _send_points(rec, "world/robot/position", times_dec, flat, lengths,
                                                       radius=0.05, colours=np.tile([230, 120, 0], (len(flat), 1)))
     if "error_mm" in log:
-        counts["plots/error_mm"] = _send_series(rec, "plots/error_mm", time_s, log["error_mm"].to_numpy(dtype=float),
+        counts["plots/error_mm"] = _send_series(rec, cfg.series_max_rate_hz, "plots/error_mm", time_s, log["error_mm"].to_numpy(dtype=float),
                                                 name="following error [mm]", colour=(230, 50, 50))
     for who in ("person", "robot"):
         if f"{who}_x_m" in log:
             counts[f"plots/position_m/{who}"] = _send_series(
-                rec, f"plots/position_m/{who}", time_s, log[f"{who}_x_m"].to_numpy(dtype=float),
+                rec, cfg.series_max_rate_hz, f"plots/position_m/{who}", time_s, log[f"{who}_x_m"].to_numpy(dtype=float),
                 name=f"{who} x [m]", colour=(30, 200, 30) if who == "person" else (230, 120, 0))
     if "sample_id" in log:
         sid = log["sample_id"].astype(str).to_numpy()

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import click
+import numpy as np
 
 from pipeline.commands._common import config_option, jobs_option, report, run_many
 from pipeline.config import load_section
@@ -39,6 +40,13 @@ def _require(frame, path: Path, *columns: str) -> None:  # noqa: ANN001
         raise InputError(path, f"no {', '.join(missing)} column (is this a walklib artefact?)")
 
 
+def _triples(frame, names: tuple[str, ...]) -> np.ndarray:  # noqa: ANN001
+    """(K, 3) points of the ``<name>_x_m/_y_m/_z_m`` columns present (for the default camera)."""
+    pts = [frame[[f"{n}_{a}_m" for a in "xyz"]].to_numpy(dtype=float) for n in names
+           if all(f"{n}_{a}_m" in frame for a in "xyz")]
+    return np.concatenate(pts) if pts else np.zeros((0, 3))
+
+
 def trial_job(src: Path, dst: Path, *, config_path: Path) -> list[str]:
     """Record one trial from processed/tracks/<t>.parquet and its ingested/kinematics siblings."""
     from pipeline import record
@@ -62,7 +70,9 @@ def trial_job(src: Path, dst: Path, *, config_path: Path) -> list[str]:
         warnings.append(f"{tid}: no {kp}: the recording has markers only (no joint centres, angles, events)")
     record.save_recording(dst, lambda rec: record.log_trial(rec, tracks, meta, raw=raw, kinematics=kin,
                                                               summary=summary, cfg=cfg),
-                          recording_id=record.recording_id("trial", tid))
+                          recording_id=record.recording_id("trial", tid), blueprint=record.blueprint("trial", record.scene_view(
+                              record.marker_array(tracks, record.marker_names(tracks, meta))[: max(1, len(tracks) // 10)],
+                              min_size_m=1.5)))
     return warnings
 
 
@@ -99,7 +109,9 @@ def sample_job(src: Path, dst: Path, *, config_path: Path, robots: Path) -> list
     elif record.cop_trace(verified) is None:
         warnings.append(f"{tid}: {vp.name} has no CoP trace: the recording shows the plan only")
     record.save_recording(dst, lambda rec: record.log_sample(rec, sample, meta, robot, verified=verified, cfg=cfg),
-                          recording_id=record.recording_id("sample", tid))
+                          recording_id=record.recording_id("sample", tid), blueprint=record.blueprint("sample", record.scene_view(
+                              _triples(sample.iloc[: max(1, len(sample) // 10)], ("sole_l", "sole_r", "com")),
+                              min_size_m=0.6)))
     return warnings
 
 
@@ -128,7 +140,9 @@ def follow_job(src: Path, dst: Path, *, config_path: Path, robots: Path, process
     robot = record.robot_files(urdf) if urdf.is_file() else None
     record.save_recording(dst, lambda rec: record.log_follow(rec, log, summary, person=person,
                                                                person_meta=person_meta, robot=robot, cfg=cfg),
-                          recording_id=record.recording_id("follow", tid))
+                          recording_id=record.recording_id("follow", tid), blueprint=record.blueprint("follow", record.scene_view(
+                              np.column_stack([log.get("person_x_m", log["time_s"] * 0), log["time_s"] * 0,
+                                               log["time_s"] * 0 + cfg.person_height_m / 2]), min_size_m=1.5)))
     return warnings
 
 
