@@ -811,8 +811,16 @@ def index_page(trials: Sequence[str], follows: Sequence[str], layout: Layout, wr
             cells += [text_cell("yes" if a.path(k).is_file() else "missing") for k in kinds]
             v = a.get("verified")
             cells.append(text_cell("-" if v is None else ("passed" if v.get("passed") else "rejected")))
+            kj = a.get("kinematics_json")
+            ksrc = layout.rel(a.path("kinematics_json"))
+            cells += [num_at(kj, "speed_mps", f"{ksrc}#/speed_mps"), num_at(kj, "step_length_m", f"{ksrc}#/step_length_m")]
+            params = (a.get("sample") or (None, {}))[1].get("params") if a.path("sample").is_file() else None
+            ssrc = layout.rel(a.path("sample"))
+            cells += [num_at(params, "speed_mps", f"{ssrc}#meta/params/speed_mps"),
+                      num_at(params, "step_length_m", f"{ssrc}#meta/params/step_length_m")]
             rows.append(cells)
-        body.append(table(["trial", "tracks", "kinematics", "sample", "verified", "verdict"], rows))
+        body.append(table(["trial", "tracks", "kinematics", "sample", "verified", "verdict", "person speed [m/s]",
+                           "person step [m]", "robot speed [m/s]", "robot step [m]"], rows))
     body.append("<h2>Library</h2>")
     body.append(f"<p>{link(page_dir, layout.out / 'library.html', 'The walking-sample library')}</p>")
     body.append("<h2>Follow trials</h2>")

@@ -103,6 +103,22 @@ def test_urdf_forward_kinematics(tree: dict[str, Path]) -> None:
     assert np.allclose(foot1 - knee, [-0.18 * np.sin(0.5), 0.0, -0.18 * np.cos(0.5)])
 
 
+def test_gorobot2_soles_one_leg_length_below_the_pelvis(root: Path) -> None:
+    """With GOROBOT-II's URDF and TOML, straight legs put both soles 490 mm below the base (PAPER 1)."""
+    import rerun.urdf as rru
+
+    urdf = root / "configs" / "robots" / "gorobot2.urdf"
+    if not urdf.is_file():
+        pytest.skip("configs/robots/gorobot2.urdf not present")
+    robot = record.robot_files(urdf)
+    t = rru.UrdfTree.from_file_path(robot.urdf)
+    soles = record.sole_positions(t, robot, {}, 1)
+    assert set(soles) == {"l", "r"}
+    for s in soles.values():
+        assert abs(s[0, 2] + 0.490) < 1e-6
+    assert abs((soles["l"][0, 1] - soles["r"][0, 1]) - 0.125) < 1e-6  # ankle spacing 125 mm
+
+
 def test_base_puts_support_sole_on_plan(tree: dict[str, Path]) -> None:
     """The floating base is placed so that the supporting sole's FK position equals the planned sole."""
     import rerun.urdf as rru
