@@ -479,3 +479,15 @@ def test_raw_examples_match_their_truth(root: Path) -> None:
         summ = json.loads((cap.parent / f"{tid}.truth.json").read_text())
         assert summ["capture"]["sha256"] == sha256_file(cap), cap
         assert (cap.parent / f"{tid}.truth.parquet").exists()
+
+
+def test_slowing_down_mid_walk_shortens_steps_first() -> None:
+    """Braking from 1.2 to 0.3 m/s: no stride longer than the fast one, the hips stay in their human range."""
+    cfg = SynthConfig(height_m=1.75, speed_mps=1.2, rate_hz=50.0, noise_mm=0.0, occlusion="none")
+    cap = synthesize(cfg, parse_speed_profile("6:0.3"))
+    fast = max(s["step_length_m"] for s in cap.summary["steps"] if s["steady"])
+    assert max(s["step_length_m"] for s in cap.summary["steps"]) < 1.1 * fast
+    for s in "lr":
+        hp = np.degrees(cap.truth[f"hip_pitch_{s}"])
+        assert -50 < hp.min() and hp.max() < 25
+    assert {round(r["target_speed_mps"], 6) for r in cap.summary["steady_by_speed"]} == {1.2, 0.3}

@@ -90,7 +90,8 @@ class SynthConfig:
     accel_strides: float = param(1.0, min=0.3, max=5.0, doc="speed ramps last this many stride periods")
     first_step_fraction: float = param(0.5, min=0.0, max=1.0, doc="the first step is at least this fraction of a stride")
     cadence_ramp_fraction: float = param(0.3, min=0.05, max=1.0,
-                                         doc="when speeding up, the cadence ramp lasts this fraction of the speed ramp")
+                                         doc="the cadence ramp lasts this fraction of the speed ramp when speeding "
+                                             "up, and the speed ramp over this fraction when slowing down mid-walk")
     first_swing: str = param("r", choices=("l", "r"), doc="the foot that lifts first")
     stride_coef: float = param(2.25, min=0.5, max=5.0, doc="S/L = stride_coef * Froude_speed**stride_exponent")
     stride_exponent: float = param(0.5, min=0.2, max=1.0, doc="Grieve's square-root relation")
@@ -401,8 +402,17 @@ def plan_walk(cfg: SynthConfig, body: Body, profile: list[tuple[float, float]]) 
         v, tgt = _speed_curve(t, lv, ramps)
         # cadence leads the speed when speeding up (people reach their cadence within the first step and
         # lengthen their steps as they go); it follows the speed down, so the walk can end on a short step
+        # when slowing down mid-walk it lags (steps shorten first, as people brake), capped by the next change
         prev = [0.0] + [x[1] for x in lv[:-1]]
-        cad_ramps = [d * (cfg.cadence_ramp_fraction if x[1] > p else 1.0) for d, x, p in zip(ramps, lv, prev, strict=True)]
+        nxt = [x[0] for x in lv[1:]] + [np.inf]
+        cad_ramps = []
+        for d, (tc, vc), vp, tn in zip(ramps, lv, prev, nxt, strict=True):
+            if vc > vp:
+                cad_ramps.append(d * cfg.cadence_ramp_fraction)
+            elif vc > 0:
+                cad_ramps.append(max(d, min(d / cfg.cadence_ramp_fraction, 0.95 * (tn - tc))))
+            else:
+                cad_ramps.append(d)
         v_cad, _ = _speed_curve(t, lv, cad_ramps)
         return t, v, v_cad, tgt, lv
 
