@@ -21,7 +21,8 @@ sample
 follow
     ``world/person/markers`` (when the person's tracks are at hand), ``world/person/position``,
     ``world/robot/...`` (URDF, when the log carries joint angles) or ``world/robot/position``,
-    ``plots/error_mm``, ``plots/position_m/{person,robot}``, ``follow/sample``, ``events``, ``summary``.
+    ``plots/error_mm``, ``plots/position_m/{person,robot}``, ``follow/sample``, ``follow/decisions``,
+    ``events``, ``summary``.
 
 Every recording has the timeline ``time`` (duration, seconds from the start); a trial also ``frame``.
 """
@@ -792,6 +793,16 @@ def log_follow(
         mask = ev.notna().to_numpy() & (ev.astype(str).str.len() > 0).to_numpy()
         mask &= ~ev.astype(str).isin(["None", "nan"]).to_numpy()
         counts["events"] = _send_text(rec, "events", time_s[mask], ev[mask].astype(str).tolist())
+    decisions = [d for d in (summary or {}).get("decisions") or [] if isinstance(d, Mapping) and "time_s" in d]
+    if decisions:
+        def _f(d: Mapping[str, Any], k: str) -> str:
+            v = d.get(k)
+            return f"{v:.4g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v)
+
+        texts = [f"person {_f(d, 'person_speed_mps')} m/s, error {_f(d, 'error_mm')} mm -> target "
+                 f"{_f(d, 'target_speed_mps')} m/s; best {d.get('best')} (S_ret {_f(d, 's_ret')}), chosen "
+                 f"{d.get('chosen')}" + (" [saturated]" if d.get("saturated") else "") for d in decisions]
+        counts["follow/decisions"] = _send_text(rec, "follow/decisions", [float(d["time_s"]) for d in decisions], texts)
     if summary:
         text = _markdown_table("Follow trial", {k: v for k, v in summary.items() if k != "provenance"})
         rec.log("summary", rr.TextDocument(text, media_type="text/markdown"), static=True)

@@ -54,7 +54,9 @@ INDEX_SHOWN = ("sample_id", "source_trial", "robot_name", "step_length_m", "step
                "duty_ratio", "height_m", "leg_length_m", "fit_family", "fit_r2_min", "fit_rmse_max_deg",
                "max_tracking_error_deg", "min_cop_margin_mm", "max_foot_slip_mm", "min_friction_passed", "duration_s")
 FOLLOW_KEYS = ("max_following_error_mm", "final_error_mm", "rms_following_error_mm", "settling_time_s", "switches",
-               "fell", "max_transition_jump_deg", "target_speed_saturated")
+               "fell", "largest_transition_jump_deg", "transitions_inside_limits", "saturated")
+DECISION_KEYS = ("time_s", "person_speed_mps", "person_step_length_m", "error_mm", "target_speed_mps",
+                 "target_step_length_m", "target_period_s", "best", "s_ret", "s_prev", "chosen", "saturated")
 
 
 @dataclass(frozen=True)
@@ -746,7 +748,7 @@ def follow_page(fid: str, layout: Layout, cfg: ReportConfig, written: Written) -
         src = layout.rel(sp)
         worst = max(cfg.paper_max_following_error_mm) if cfg.paper_max_following_error_mm else math.inf
         rows = []
-        for k in FOLLOW_KEYS + tuple(k for k in summary if k not in FOLLOW_KEYS and k != "provenance"
+        for k in FOLLOW_KEYS + tuple(k for k in summary if k not in FOLLOW_KEYS and k not in ("provenance", "trial")
                                      and (_is_number(summary[k]) or isinstance(summary[k], (bool, str)))):
             v = summary.get(k)
             ref, verdict = "", ""
@@ -764,6 +766,11 @@ def follow_page(fid: str, layout: Layout, cfg: ReportConfig, written: Written) -
             rows.append([text_cell(k), num(v, f"{src}#/{k}") if k in summary else text_cell("-"),
                          f"<td>{ref}</td>", f"<td>{verdict}</td>"])
         body.append(table(["quantity", "ours", "paper", "ours vs paper"], rows))
+        decisions = [d for d in summary.get("decisions") or [] if isinstance(d, Mapping)]
+        if decisions:
+            keys = [k for k in DECISION_KEYS if any(k in d for d in decisions)]
+            rows = [[num_at(d, k, f"{src}#/decisions/{i}/{k}") for k in keys] for i, d in enumerate(decisions)]
+            body.append("<h2>Decisions (once per gait cycle)</h2>" + table(keys, rows))
     body.append("<h2>Following error (Figs. 15, 16)</h2>")
     lp = folder / "log.parquet"
     log = None

@@ -205,6 +205,7 @@ def test_follow_recording_layout(tree: dict[str, Path], tmp_path: Path) -> None:
     assert info["rows"]["/world/person/position"] == 600 and info["rows"]["/world/robot/position"] == 600
     assert info["rows"]["/world/person/markers"] == 240
     assert info["rows"]["/follow/sample"] == 2  # the first sample, then one switch
+    assert info["rows"]["/follow/decisions"] == 2  # one per decision in summary.json
     assert info["rows"]["/events"] == 3
 
 

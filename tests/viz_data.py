@@ -204,7 +204,13 @@ def build_tree(root: Path, *, trial: str = "demo", n: int = 240, rate_hz: float 
         write_parquet(flog, paths["follow_log"], {})
         fsum = {"max_following_error_mm": float(np.max(np.abs(err))), "final_error_mm": float(err[-1]),
                 "rms_following_error_mm": float(np.sqrt(np.mean(err ** 2))), "settling_time_s": 14.0, "switches": 1,
-                "fell": False, "max_transition_jump_deg": 1.5, "target_speed_saturated": False}
+                "fell": False, "fall_reason": None, "largest_transition_jump_deg": 1.5,
+                "transitions_inside_limits": True, "saturated": False, "trial": "f1",
+                "decisions": [{"time_s": 6.0, "person_speed_mps": 0.03, "error_mm": 20.0, "target_speed_mps": 0.032,
+                               "best": trial, "s_ret": 0.97, "s_prev": None, "chosen": trial, "saturated": False},
+                              {"time_s": 12.0, "person_speed_mps": 0.03, "error_mm": -5.0, "target_speed_mps": 0.029,
+                               "best": "other", "s_ret": 0.99, "s_prev": 0.8, "chosen": "other", "saturated": False}],
+                "events": [{"time_s": 0.0, "event": "squat"}, {"time_s": 12.0, "event": "switch demo -> other"}]}
         paths["follow_summary"] = fdir / "summary.json"
         write_json(fsum, paths["follow_summary"])
     return paths

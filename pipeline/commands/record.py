@@ -115,7 +115,26 @@ def sample_job(src: Path, dst: Path, *, config_path: Path, robots: Path) -> list
     return warnings
 
 
-def follow_job(src: Path, dst: Path, *, config_path: Path, robots: Path, processed: Path) -> list[str]:
+def person_tracks(tid: str, src: Path, processed: Path, raw: Path, config_path: Path):  # noqa: ANN201
+    """The person's markers of follow trial ``tid``: ``<src>/person.parquet`` or processed/tracks/<tid>.parquet,
+    else the raw capture raw/follow/<tid>.csv[.gz] ingested in memory as the follow stage does. None if none."""
+    from pipeline.io.artifacts import read_parquet
+
+    for cand in (src / "person.parquet", processed / "tracks" / f"{tid}.parquet"):
+        if cand.is_file():
+            return read_parquet(cand)
+    for cand in (raw / f"{tid}.csv.gz", raw / f"{tid}.csv"):
+        if cand.is_file():
+            try:
+                from pipeline.commands.follow import ingest_in_memory
+            except ImportError:
+                return None
+            return ingest_in_memory(cand, config_path)
+    return None
+
+
+def follow_job(src: Path, dst: Path, *, config_path: Path, robots: Path, processed: Path,
+               raw: Path = Path("raw/follow")) -> list[str]:
     """Record one follow trial from reports/follow/<t>/ (log.parquet, summary.json)."""
     from pipeline import record
     from pipeline.io.artifacts import check_trial_id, read_json, read_parquet
@@ -129,13 +148,12 @@ def follow_job(src: Path, dst: Path, *, config_path: Path, robots: Path, process
     summary = read_json(src / "summary.json") if (src / "summary.json").is_file() else None
     warnings = []
     person = person_meta = None
-    for cand in (src / "person.parquet", processed / "tracks" / f"{tid}.parquet"):
-        if cand.is_file():
-            person, person_meta = read_parquet(cand)
-            break
+    found = person_tracks(tid, src, processed, raw, config_path)
+    if found is not None:
+        person, person_meta = found
     else:
-        warnings.append(f"{tid}: no marker tracks of the person (processed/tracks/{tid}.parquet): "
-                        "the person is drawn as a point")
+        warnings.append(f"{tid}: no marker tracks of the person (processed/tracks/{tid}.parquet or "
+                        f"{raw / (tid + '.csv.gz')}): the person is drawn as a point")
     urdf = robots / "gorobot2.urdf"
     robot = record.robot_files(urdf) if urdf.is_file() else None
     record.save_recording(dst, lambda rec: record.log_follow(rec, log, summary, person=person,
