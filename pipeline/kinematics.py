@@ -199,7 +199,7 @@ def compute_kinematics(df: pd.DataFrame, meta: Mapping[str, Any], cfg: Kinematic
                          stance=(contacts["l"] & contacts["r"]) | standing, floor_z_m=cfg.floor_z_m)
 
     # trust: a number that cannot be trusted is withheld (null) with the reason
-    trust: dict[str, Any] = {k: True for k in (*PARAMETER_KEYS, "events", "angles", "body")}
+    trust: dict[str, Any] = {k: True for k in (*PARAMETER_KEYS, "events", "angles", "ankle_roll", "body")}
     n_side = {s: sum(1 for st in steps if st.side == s and np.isfinite(st.stride_time_s)) for s in SIDES}
     if sum(n_side.values()) < cfg.gait.min_steps or min(n_side.values()) < 1:
         reason = (f"too few complete steps: {n_side['l']} left, {n_side['r']} right "
@@ -217,6 +217,11 @@ def compute_kinematics(df: pd.DataFrame, meta: Mapping[str, Any], cfg: Kinematic
         for m in ("heel", "toe"):
             if f"{m}_{s}" not in markers:
                 trust["events"] = f"{m}_{s} missing throughout: events of side {s} from one shoe marker only"
+    no_meta5 = [s for s in SIDES if f"meta5_{s}" not in markers]
+    if no_meta5:
+        trust["ankle_roll"] = (f"no meta5 marker on side {', '.join(no_meta5)}: the foot's roll is not measured "
+                               "(its frame takes the shank's lateral axis)")
+        warnings.append(f"{trial}: ankle_roll: {trust['ankle_roll']}")
     if not standing.any() and cfg.calibration == "standing":
         trust["angles"] = ("no standing start: neutral offsets only from the flat foot; pelvis tilt and "
                            "thigh/shank offsets are those of the marker frames")
