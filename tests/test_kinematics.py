@@ -296,3 +296,35 @@ def test_real_trials_are_consistent(shared_data: Path, tmp_path: Path, rel: str)
             v = v[np.isfinite(v)]
             assert lo <= np.percentile(v, 1) and np.percentile(v, 99) <= hi, (angle, side, v.min(), v.max())
     assert 1.3 < s["body"]["height_m"] < 2.2
+
+
+def test_folder_mode_writes_each_trial(synth_walk: dict[str, Any], tmp_path: Path) -> None:
+    """A folder of tracks and a folder as -o give <t>.parquet and <t>.json per trial (QC files ignored)."""
+    src = tmp_path / "tracks"
+    src.mkdir()
+    (src / "a.parquet").write_bytes(synth_walk["tracks"].read_bytes())
+    (src / "a.qc.json").write_text("{}")
+    result = CliRunner().invoke(main, ["kinematics", str(src), "-o", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["a.json", "a.parquet"]
+
+
+def test_body_geometry_of_a_known_stance() -> None:
+    """Straight legs 0.44 + 0.43 m over a 0.07 m ankle height, hips 0.18 m and ankles 0.12 m apart."""
+    from pipeline.human.body import body_geometry
+
+    n = 10
+    hip_l, hip_r = np.tile([0.0, 0.09, 0.94], (n, 1)), np.tile([0.0, -0.09, 0.94], (n, 1))
+    knee_l, knee_r = hip_l - [0.0, 0.0, 0.44], hip_r - [0.0, 0.0, 0.44]
+    ankle_l, ankle_r = np.tile([0.3, 0.06, 0.07], (n, 1)), np.tile([-0.3, -0.06, 0.07], (n, 1))
+    # the ankles are a step apart: their spacing is measured across, along the hip axis
+    knee_l = hip_l + 0.44 * (ankle_l - hip_l) / np.linalg.norm(ankle_l - hip_l, axis=1, keepdims=True)
+    knee_r = hip_r + 0.44 * (ankle_r - hip_r) / np.linalg.norm(ankle_r - hip_r, axis=1, keepdims=True)
+    b = body_geometry({"hip_l": hip_l, "hip_r": hip_r, "knee_l": knee_l, "knee_r": knee_r,
+                       "ankle_l": ankle_l, "ankle_r": ankle_r})
+    assert b["thigh_length_m"] == pytest.approx(0.44)
+    assert b["hip_spacing_m"] == pytest.approx(0.18)
+    assert b["ankle_spacing_m"] == pytest.approx(0.12)
+    assert b["ankle_height_m"] == pytest.approx(0.07)
+    assert b["leg_length_m"] == pytest.approx(b["thigh_length_m"] + b["shank_length_m"] + 0.07)
+    assert b["height_m"] == pytest.approx(b["leg_length_m"] / 0.53)
