@@ -119,3 +119,27 @@ def test_standing_calibration_zeroes_the_standing_pose() -> None:
     for k, v in truth.items():
         np.testing.assert_allclose(got[k], v, atol=1e-9, err_msg=k)
     np.testing.assert_allclose(got["pelvis_pitch"], 0, atol=1e-9)
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_ang = st.floats(-1.4, 1.4, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(_ang, _ang, _ang)
+def test_zxy_decomposition_inverts_the_product(yaw: float, roll: float, pitch: float) -> None:
+    """For |roll| < 90 deg, zxy_angles(Rz Rx Ry) returns the three angles (property test)."""
+    r = ang.rot_z(np.array([yaw])) @ ang.rot_x(np.array([roll])) @ ang.rot_y(np.array([pitch]))
+    got = ang.zxy_angles(r)
+    np.testing.assert_allclose([g[0] for g in got], [yaw, roll, pitch], atol=1e-9)
+
+
+@settings(max_examples=200, deadline=None)
+@given(_ang, st.floats(-1.2, 1.2, allow_nan=False))
+def test_yx_decomposition_inverts_the_product(pitch: float, roll: float) -> None:
+    """yx_angles(Ry Rx) returns pitch and roll (property test)."""
+    r = ang.rot_y(np.array([pitch])) @ ang.rot_x(np.array([roll]))
+    p, q = ang.yx_angles(r)
+    np.testing.assert_allclose([p[0], q[0]], [pitch, roll], atol=1e-9)
