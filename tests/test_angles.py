@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pipeline.human import angles as ang
 
@@ -119,10 +121,6 @@ def test_standing_calibration_zeroes_the_standing_pose() -> None:
     for k, v in truth.items():
         np.testing.assert_allclose(got[k], v, atol=1e-9, err_msg=k)
     np.testing.assert_allclose(got["pelvis_pitch"], 0, atol=1e-9)
-
-
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
 
 _ang = st.floats(-1.4, 1.4, allow_nan=False)
 
