@@ -452,6 +452,8 @@ def test_cli_is_deterministic(tmp_path: Path) -> None:
         (["--noise-mm", "-1"], "--noise-mm"),
         (["--speed-profile", "3:1,2:0.5"], "increase"),
         (["--duration-s", "3"], "too short"),
+        (["--occlusion", "sometimes"], "--occlusion"),
+        (["--speed-mps", "fast"], "--speed-mps"),
     ],
 )
 def test_cli_rejects_nonsense_with_one_line(tmp_path: Path, args: list[str], words: str) -> None:

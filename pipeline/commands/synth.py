@@ -88,7 +88,19 @@ def write_capture(cfg: SynthConfig, profile: list[tuple[float, float]], output: 
     return summary
 
 
-@click.command(name="synth")
+class _OneLineErrors(click.Command):
+    """Option errors (a non-number, an unknown level) as one line, like the range checks, not click's usage block."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        try:
+            return super().parse_args(ctx, args)
+        except click.UsageError as exc:
+            if isinstance(exc, (click.NoSuchOption, click.BadOptionUsage)) or "--help" in args or "-h" in args:
+                raise
+            raise click.ClickException(exc.format_message()) from None
+
+
+@click.command(name="synth", cls=_OneLineErrors)
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Capture to write: <name>.csv or <name>.csv.gz (truth files go beside it).")
 @click.option("--height-m", type=float, default=None, help="Body height [m] (1.0-2.2).")
