@@ -364,6 +364,8 @@ def test_speed_profile_changes_the_steady_speed() -> None:
     levels = {round(r["target_speed_mps"], 6): r for r in cap.summary["steady_by_speed"]}
     assert set(levels) == {0.6, 1.2}
     assert levels[1.2]["speed_mps"] == pytest.approx(1.2, rel=1e-3) and levels[1.2]["n_steps"] >= 2
+    # the summary is one level's, never a median across levels
+    assert any(cap.summary["speed_mps"] == r["speed_mps"] for r in levels.values())
 
 
 def test_gait_starts_and_stops_with_shorter_steps(walk) -> None:

@@ -889,6 +889,14 @@ def truth_summary(motion: Motion, cfg: SynthConfig, offsets: dict[str, tuple[str
         steps.append(rec)
     steady = [s for s in steps if s["steady"] and s["stride_time_s"] is not None]
     pick = steady or [s for s in steps if s["stride_time_s"] is not None]
+    if steady:
+        # a speed profile: the summary is the level with the most steady strides (the earliest on a tie),
+        # never a median across levels; steady_by_speed has every level
+        counts: dict[float, int] = {}
+        for s in steady:
+            counts[s["target_speed_mps"]] = counts.get(s["target_speed_mps"], 0) + 1
+        main = max(counts, key=lambda v: (counts[v], -min(x["start_s"] for x in steady if x["target_speed_mps"] == v)))
+        pick = [s for s in steady if s["target_speed_mps"] == main]
     keys = ("step_length_m", "step_height_m", "stride_time_s", "speed_mps", "single_support_s",
             "double_support_s", "duty_ratio")
     med = {k: _median([s[k] for s in pick]) for k in keys}
@@ -922,8 +930,9 @@ def truth_summary(motion: Motion, cfg: SynthConfig, offsets: dict[str, tuple[str
             "step_height_m": "largest height of the sole centre (sole point under the ankle) in the swing",
             "sole": "sole_* = the point of the sole plane under the ankle centre (ankle_height_m below it)",
             "contact": "heel strike to toe-off (rockers included: the heel or toe edge is on the floor)",
-            "summary": "medians over steady strides (constant target speed, ramps finished); "
-                       "all strides if none; steady_by_speed: the same per target speed of a speed profile",
+            "summary": "medians over the steady strides (constant target speed, ramps finished) of the speed "
+                       "level with the most of them (the earliest on a tie); all strides if none; "
+                       "steady_by_speed: the same for every target speed of a speed profile",
             "pelvis": "mid-point of the hip centres; R_pelvis = Rz(yaw) Rx(roll) Ry(pitch)",
         },
         "synth": {
