@@ -267,7 +267,9 @@ def follow_error(log: pd.DataFrame, *, paper_max_mm: Sequence[float], paper_fina
     ax.axhspan(-paper_final_mm, paper_final_mm, color="tab:green", alpha=0.12, label=f"paper's final \u00b1{paper_final_mm:g} mm")
     if "sample_id" in log:
         sid = log["sample_id"].astype(str).to_numpy()
-        for i in np.flatnonzero(sid[1:] != sid[:-1]) + 1:
+        sid = np.where(log["sample_id"].isna().to_numpy() | np.isin(sid, ["None", "nan"]), "", sid)
+        # a switch: one sample to another (the first sample after none is not a switch)
+        for i in np.flatnonzero((sid[1:] != sid[:-1]) & (sid[:-1] != "") & (sid[1:] != "")) + 1:
             for a in (ax, ax2):
                 a.axvline(t[i], color="tab:purple", lw=0.8, alpha=0.7)
         ax.plot([], [], color="tab:purple", lw=0.8, label="sample switch")

@@ -701,6 +701,12 @@ def log_sample(
 # a follow trial
 
 
+def sample_ids(log: pd.DataFrame) -> np.ndarray:
+    """The follow log's ``sample_id`` as strings, "" where no sample is being walked (None, NaN, "")."""
+    sid = log["sample_id"]
+    return np.where(sid.isna().to_numpy(), "", sid.astype(str).to_numpy()).astype(str)
+
+
 def log_follow(
     rec: Any,
     log: pd.DataFrame,
@@ -784,8 +790,8 @@ def log_follow(
                 rec, cfg.series_max_rate_hz, f"plots/position_m/{who}", time_s, log[f"{who}_x_m"].to_numpy(dtype=float),
                 name=f"{who} x [m]", colour=(30, 200, 30) if who == "person" else (230, 120, 0))
     if "sample_id" in log:
-        sid = log["sample_id"].astype(str).to_numpy()
-        change = np.flatnonzero(np.r_[True, sid[1:] != sid[:-1]])
+        sid = sample_ids(log)
+        change = [i for i in np.flatnonzero(np.r_[True, sid[1:] != sid[:-1]]) if sid[i]]
         texts = [("current sample " if k == 0 else "switch to ") + sid[i] for k, i in enumerate(change)]
         counts["follow/sample"] = _send_text(rec, "follow/sample", time_s[change], texts)
     if "event" in log:

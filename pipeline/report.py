@@ -118,6 +118,8 @@ def fmt_number(v: float) -> str:
         return str(int(f))
     if 1e3 <= abs(f) < 1e9:
         return f"{f:.1f}"
+    if 0.999 < abs(f) < 1.0:  # R^2 close to 1: four digits would round it to 1
+        return f"{f:.6f}".rstrip("0")
     return f"{f:.4g}"
 
 
@@ -789,9 +791,11 @@ def follow_page(fid: str, layout: Layout, cfg: ReportConfig, written: Written) -
         body.append(image(page_dir, png, "following error", "Dashed: the paper's largest errors; green band: "
                           "the paper's final error; purple lines: sample switches."))
         if "sample_id" in log:
-            sid = log["sample_id"].astype(str).to_numpy()
+            from pipeline.record import sample_ids
+
+            sid = sample_ids(log)
             t = log["time_s"].to_numpy(dtype=float)
-            change = np.flatnonzero(np.r_[True, sid[1:] != sid[:-1]])
+            change = [i for i in np.flatnonzero(np.r_[True, sid[1:] != sid[:-1]]) if sid[i]]
             rows = [[num(t[i], f"{layout.rel(lp)}#rows/index={i}/time_s"), text_cell(sid[i])] for i in change]
             body.append("<p>Samples followed:</p>" + table(["from time [s]", "sample"], rows))
     theirs = folder / "error.png"

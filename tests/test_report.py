@@ -233,6 +233,7 @@ def test_fill_runs_and_number_format() -> None:
     assert report.fill_runs(np.array([1, 0])) == 1 and report.fill_runs(np.zeros(3)) == 0
     assert report.fmt_number(0.123456) == "0.1235" and report.fmt_number(2.0) == "2"
     assert report.fmt_number(12345.678) == "12345.7" and report.fmt_number(1.5e-5) == "1.5e-05"
+    assert report.fmt_number(0.99996) == "0.99996"  # an R^2 near 1 is not shown as 1
 
 
 def test_report_config_rejects_bad_values(tmp_path: Path) -> None:

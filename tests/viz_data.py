@@ -192,7 +192,8 @@ def build_tree(root: Path, *, trial: str = "demo", n: int = 240, rate_hz: float 
         person = 0.03 * tf
         err = 45 * np.exp(-tf / 8) * np.sin(tf / 2)
         robot = person - 0.6 - err / 1000
-        sid = np.where(tf < 12, trial, "other")
+        sid = np.where(tf < 12, trial, "other").astype(object)
+        sid[:40] = ""  # the real log: no sample during the squat and the first cycle
         ev = np.array([""] * nf, dtype=object)
         ev[0] = "squat"
         ev[240] = "switch"
