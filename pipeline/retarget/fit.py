@@ -7,8 +7,10 @@ phase segment of the composed sample), so that 8 terms are meaningful:
 - Gaussian (eq. 4): ``f(t) = sum_i a_i exp(-((t - b_i) / c_i)^2)``
 - Fourier (eq. 5, with the ``i`` the printed text drops): ``f(t) = a0 + sum_i a_i cos(i w t) + b_i sin(i w t)``
 
-Fits use ``scipy.optimize.least_squares`` with initial guesses from an FFT of the segment (sines,
-Fourier) or from evenly spaced bumps (Gaussian). Time inside a fit is local to the segment (starts at 0)
+The nonlinear fits (sines, Gaussian) use Levenberg-Marquardt with analytic Jacobians, batched over the
+joints of a segment (one numpy solve per iteration for all of them), with initial guesses from an FFT of
+the segment (sines) or from evenly spaced bumps (Gaussian); the Fourier fit is linear for a given base
+frequency, which a bounded scalar search finds (variable projection). Time inside a fit is local to the segment (starts at 0)
 so the phases ``c_i`` stay well conditioned. Quality figures: SSE, R^2 = 1 - SSE/SST, RMSE.
 
 Fitting whole samples: :func:`fit_segments` fits every segment on a slightly extended window and
@@ -24,10 +26,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.ndimage import uniform_filter1d
-from scipy.optimize import least_squares, minimize_scalar
+from scipy.optimize import minimize_scalar
 
 FAMILIES = ("sines", "fourier", "gaussian")
-MAX_NFEV = 80  # iterations of the nonlinear fits (analytic Jacobians); enough for 8-term fits of one cycle
+MAX_NFEV = 100  # Levenberg-Marquardt iterations of the nonlinear fits (analytic Jacobians)
 
 
 def moving_average(x: np.ndarray, /, *, half_width: int) -> np.ndarray:
@@ -64,28 +66,6 @@ class Fit:
 def _sines(p: np.ndarray, x: np.ndarray) -> np.ndarray:
     a, b, c = p[0::3], p[1::3], p[2::3]
     return np.sin(np.outer(x, b) + c) @ a
-
-
-def _sines_jac(p: np.ndarray, x: np.ndarray) -> np.ndarray:
-    a, b, c = p[0::3], p[1::3], p[2::3]
-    arg = np.outer(x, b) + c
-    s, co = np.sin(arg), np.cos(arg)
-    jac = np.empty((x.size, p.size))
-    jac[:, 0::3] = s
-    jac[:, 1::3] = co * a * x[:, None]
-    jac[:, 2::3] = co * a
-    return jac
-
-
-def _gauss_jac(p: np.ndarray, x: np.ndarray) -> np.ndarray:
-    a, b, c = p[0::3], p[1::3], p[2::3]
-    u = (x[:, None] - b) / c
-    e = np.exp(-(u**2))
-    jac = np.empty((x.size, p.size))
-    jac[:, 0::3] = e
-    jac[:, 1::3] = a * e * 2 * u / c
-    jac[:, 2::3] = a * e * 2 * u**2 / c
-    return jac
 
 
 def _gauss(p: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -153,75 +133,169 @@ def _fft_peaks(x: np.ndarray, y: np.ndarray, n: int) -> tuple[np.ndarray, np.nda
     return np.asarray(amps), np.asarray(ws), np.asarray(phases)
 
 
-def _solve(
-    fun: Callable[[np.ndarray], np.ndarray],
-    jac: Callable[[np.ndarray], np.ndarray],
+def _batched_lm(
+    model: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
     p0: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
+    y: np.ndarray,
     *,
-    bounded: bool = False,
+    n_iter: int,
+    lam0: float = 1e-3,
 ) -> np.ndarray:
-    """Nonlinear least squares: Levenberg-Marquardt (fast, unbounded) or, when asked, bounded TRF."""
+    """Levenberg-Marquardt over a batch of independent problems sharing the abscissa.
+
+    Args:
+        model: p (B, P) -> (f (B, N), jacobian (B, N, P)).
+        p0: (B, P) start; y: (B, N) data.
+    Returns: (B, P) parameters (each problem keeps its best point; steps that do not lower the SSE are
+    refused and the damping raised, Marquardt's diagonal scaling).
+    """
+    p = np.array(p0, dtype=float)
+    f, jac = model(p)
+    r = f - y
+    cost = (r * r).sum(axis=1)
+    lam = np.full(p.shape[0], lam0)
+    eye = np.eye(p.shape[1])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        if bounded or np.size(fun(p0)) < p0.size:
-            res = least_squares(fun, np.clip(p0, lo, hi), jac=jac, bounds=(lo, hi), x_scale="jac",
-                                max_nfev=MAX_NFEV, method="trf", ftol=1e-12, xtol=1e-12, gtol=1e-12)
-        else:
-            res = least_squares(fun, p0, jac=jac, method="lm", max_nfev=MAX_NFEV,
-                                ftol=1e-12, xtol=1e-12, gtol=1e-12)
-    p = np.array(res.x, dtype=float)
-    if not np.all(np.isfinite(p)):
-        return np.array(p0, dtype=float)
+        for _ in range(n_iter):
+            jt = np.swapaxes(jac, 1, 2)
+            a = jt @ jac
+            g = np.einsum("bpn,bn->bp", jt, r)
+            diag = np.einsum("bpp->bp", a) + 1e-12
+            lhs = a + lam[:, None, None] * diag[:, :, None] * eye
+            try:
+                step = -np.linalg.solve(lhs, g[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                step = -np.einsum("bpq,bq->bp", np.linalg.pinv(lhs), g)
+            p_new = p + step
+            f_new, jac_new = model(p_new)
+            r_new = f_new - y
+            cost_new = (r_new * r_new).sum(axis=1)
+            ok = np.isfinite(cost_new) & (cost_new < cost)
+            p[ok], r[ok], jac[ok], cost[ok] = p_new[ok], r_new[ok], jac_new[ok], cost_new[ok]
+            lam = np.where(ok, np.maximum(lam / 3.0, 1e-12), np.minimum(lam * 4.0, 1e12))
+            if np.all(lam >= 1e12):
+                break
     return p
 
 
-def fit_sum_of_sines(t: np.ndarray, y: np.ndarray, /, *, n_terms: int = 8, max_omega: float | None = None) -> Fit:
-    """Fit eq. (3) with ``n_terms`` terms; frequencies are free, bounded by ``max_omega`` [rad/s].
+def _sines_batch(x: np.ndarray, beta_p: np.ndarray, omega_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sum of sines with bounded frequencies b = omega_max (1 - cos beta) / 2, for LM: (f, jacobian)."""
+    a, beta, c = beta_p[:, 0::3], beta_p[:, 1::3], beta_p[:, 2::3]
+    b = omega_max * (1 - np.cos(beta)) / 2
+    arg = x[None, :, None] * b[:, None, :] + c[:, None, :]  # (B, N, n)
+    sn, cs = np.sin(arg), np.cos(arg)
+    f = np.einsum("bnk,bk->bn", sn, a)
+    jac = np.empty(arg.shape[:2] + (beta_p.shape[1],))
+    jac[:, :, 0::3] = sn
+    jac[:, :, 1::3] = cs * (a * omega_max * np.sin(beta) / 2)[:, None, :] * x[None, :, None]
+    jac[:, :, 2::3] = cs * a[:, None, :]
+    return f, jac
 
-    Args:
-        t: (N,) increasing times [s]; y: (N,) values.
-        max_omega: upper bound on every b_i (keep it below the Nyquist frequency of the fit grid so
-            the function cannot oscillate between the fitted samples). Default: Nyquist / 2.
+
+def _gauss_batch(x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a, b, c = p[:, 0::3], p[:, 1::3], p[:, 2::3]
+    u = (x[None, :, None] - b[:, None, :]) / c[:, None, :]
+    e = np.exp(-(u**2))
+    f = np.einsum("bnk,bk->bn", e, a)
+    jac = np.empty(u.shape[:2] + (p.shape[1],))
+    jac[:, :, 0::3] = e
+    jac[:, :, 1::3] = a[:, None, :] * e * 2 * u / c[:, None, :]
+    jac[:, :, 2::3] = a[:, None, :] * e * 2 * u**2 / c[:, None, :]
+    return f, jac
+
+
+def _max_omega(x: np.ndarray, max_omega: float | None) -> float:
+    dx = (x[-1] - x[0]) / max(x.size - 1, 1)
+    nyquist_half = np.pi / dx / 2 if dx > 0 else 1e3
+    return float(nyquist_half if max_omega is None else min(max_omega, nyquist_half))
+
+
+def fit_sines_batch(t: np.ndarray, ys: np.ndarray, /, *, n_terms: int = 8,
+                    max_omega: float | None = None) -> list[Fit]:
+    """Fit eq. (3) to every row of ``ys`` (B, N) on the common times ``t`` (N,) [s].
+
+    Frequencies are free within [0, max_omega] [rad/s] (by the smooth map b = max (1 - cos beta) / 2, so
+    Levenberg-Marquardt needs no bounds); the default bound is half the Nyquist frequency of ``t``, so a
+    fit cannot oscillate between the samples it was fitted to. Start: the FFT's largest bins.
     """
     t = np.asarray(t, dtype=float)
-    y = np.asarray(y, dtype=float)
+    ys = np.atleast_2d(np.asarray(ys, dtype=float))
     x = t - t[0]
-    dx = x[-1] / max(x.size - 1, 1)
-    if max_omega is None:
-        max_omega = np.pi / dx / 2 if dx > 0 else 1e3
-    a, w, c = _fft_peaks(x, y, n_terms)
-    w = np.clip(w, 1e-6, max_omega * 0.999)
-    p0 = np.column_stack([a, w, c]).ravel()
-    lo = np.tile([-np.inf, 0.0, -np.inf], n_terms)
-    hi = np.tile([np.inf, max_omega, np.inf], n_terms)
-    p = _solve(lambda p: _sines(p, x) - y, lambda p: _sines_jac(p, x), p0, lo, hi)
-    # a sin(-b x + c) = -a sin(b x - c): report every frequency as positive
-    neg = p[1::3] < 0
-    p[0::3][neg] *= -1
-    p[1::3][neg] *= -1
-    p[2::3][neg] *= -1
-    if p[1::3].max() > max_omega:
-        p = _solve(lambda p: _sines(p, x) - y, lambda p: _sines_jac(p, x), p0, lo, hi, bounded=True)
-    sse, r2, rmse = quality(y, _sines(p, x))
-    return Fit("sines", tuple(map(float, p)), float(t[0]), sse, r2, rmse, n_terms)
+    om = _max_omega(x, max_omega)
+    p0 = []
+    for y in ys:
+        a, w, c = _fft_peaks(x, y, n_terms)
+        w = np.clip(w, om * 1e-4, om * 0.999)
+        beta = np.arccos(1 - 2 * w / om)
+        p0.append(np.column_stack([a, beta, c]).ravel())
+    scale = np.maximum(np.abs(ys).max(axis=1, keepdims=True), 1e-9)
+    def model(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        f, j = _sines_batch(x, q, om)
+        return f / scale, j / scale[:, :, None]
+
+    p = _batched_lm(model, np.stack(p0), ys / scale, n_iter=MAX_NFEV)
+    out = []
+    for row, y in zip(p, ys, strict=True):
+        a, beta, c = row[0::3], row[1::3], row[2::3]
+        params = np.column_stack([a, om * (1 - np.cos(beta)) / 2, c]).ravel()
+        sse, r2, rmse = quality(y, _sines(params, x))
+        out.append(Fit("sines", tuple(map(float, params)), float(t[0]), sse, r2, rmse, n_terms))
+    return out
+
+
+def fit_gaussian_batch(t: np.ndarray, ys: np.ndarray, /, *, n_terms: int = 8) -> list[Fit]:
+    """Fit eq. (4) to every row of ``ys`` (B, N): centres start evenly spaced, widths the spacing,
+    amplitudes by a linear solve."""
+    t = np.asarray(t, dtype=float)
+    ys = np.atleast_2d(np.asarray(ys, dtype=float))
+    x = t - t[0]
+    span = max(x[-1], 1e-9)
+    b0 = np.linspace(0.0, span, n_terms)
+    c0 = np.full(n_terms, span / max(n_terms - 1, 1) * 1.2)
+    basis = np.exp(-(((x[:, None] - b0) / c0) ** 2))
+    a0, *_ = np.linalg.lstsq(basis, ys.T, rcond=None)  # (n, B)
+    p0 = np.stack([np.column_stack([a0[:, i], b0, c0]).ravel() for i in range(ys.shape[0])])
+    scale = np.maximum(np.abs(ys).max(axis=1, keepdims=True), 1e-9)
+
+    def model(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        f, j = _gauss_batch(x, q)
+        return f / scale, j / scale[:, :, None]
+
+    p = _batched_lm(model, p0, ys / scale, n_iter=MAX_NFEV)
+    out = []
+    for row, y in zip(p, ys, strict=True):
+        row = row.copy()
+        row[2::3] = np.abs(row[2::3])  # only c^2 matters
+        sse, r2, rmse = quality(y, _gauss(row, x))
+        out.append(Fit("gaussian", tuple(map(float, row)), float(t[0]), sse, r2, rmse, n_terms))
+    return out
+
+
+def fit_sum_of_sines(t: np.ndarray, y: np.ndarray, /, *, n_terms: int = 8, max_omega: float | None = None) -> Fit:
+    """Fit eq. (3) with ``n_terms`` terms to one signal (see :func:`fit_sines_batch`)."""
+    return fit_sines_batch(t, np.asarray(y, dtype=float)[None, :], n_terms=n_terms, max_omega=max_omega)[0]
+
+
+def fit_gaussian(t: np.ndarray, y: np.ndarray, /, *, n_terms: int = 8) -> Fit:
+    """Fit eq. (4) with ``n_terms`` Gaussians to one signal (see :func:`fit_gaussian_batch`)."""
+    return fit_gaussian_batch(t, np.asarray(y, dtype=float)[None, :], n_terms=n_terms)[0]
 
 
 def fit_fourier(t: np.ndarray, y: np.ndarray, /, *, n_terms: int = 8, max_omega: float | None = None) -> Fit:
     """Fit eq. (5) with ``n_terms`` harmonics; ``w`` is free (variable projection: linear in the rest).
 
-    The base angular frequency is searched around 2 pi / segment length (a gait cycle is one period).
+    The base angular frequency is searched around 2 pi / segment length (a gait cycle is one period),
+    with every harmonic below ``max_omega`` [rad/s].
     """
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     x = t - t[0]
     span = max(x[-1], 1e-9)
-    dx = span / max(x.size - 1, 1)
-    if max_omega is None:
-        max_omega = np.pi / dx / 2
-    w_hi = min(2 * np.pi / span * 1.5, max_omega / n_terms)
-    w_lo = 2 * np.pi / span * 0.5
+    om = _max_omega(x, max_omega)
+    w0 = 2 * np.pi / span
+    w_hi = max(min(w0 * 1.5, om / n_terms), w0 * 0.5 + 1e-9)
+    w_lo = min(w0 * 0.5, w_hi * 0.99)
 
     def sse_of(w: float) -> float:
         basis = _fourier_basis(x, w, n_terms)
@@ -229,10 +303,9 @@ def fit_fourier(t: np.ndarray, y: np.ndarray, /, *, n_terms: int = 8, max_omega:
         r = basis @ coef - y
         return float(r @ r)
 
-    w0 = 2 * np.pi / span
-    res = minimize_scalar(sse_of, bounds=(w_lo, max(w_hi, w0)), method="bounded",
-                          options={"xatol": 1e-6 * w0})
-    w = float(res.x) if res.fun < sse_of(w0) else w0
+    res = minimize_scalar(sse_of, bounds=(w_lo, w_hi), method="bounded", options={"xatol": 1e-6 * w0})
+    start = min(w0, w_hi)
+    w = float(res.x) if res.fun < sse_of(start) else start
     basis = _fourier_basis(x, w, n_terms)
     coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
     p = np.append(coef, w)
@@ -240,26 +313,16 @@ def fit_fourier(t: np.ndarray, y: np.ndarray, /, *, n_terms: int = 8, max_omega:
     return Fit("fourier", tuple(map(float, p)), float(t[0]), sse, r2, rmse, n_terms)
 
 
-def fit_gaussian(t: np.ndarray, y: np.ndarray, /, *, n_terms: int = 8) -> Fit:
-    """Fit eq. (4) with ``n_terms`` Gaussians: centres start evenly spaced, widths the spacing."""
-    t = np.asarray(t, dtype=float)
-    y = np.asarray(y, dtype=float)
-    x = t - t[0]
-    span = max(x[-1], 1e-9)
-    b0 = np.linspace(0.0, span, n_terms)
-    c0 = np.full(n_terms, span / max(n_terms - 1, 1) * 1.2)
-    # start amplitudes by a linear solve with the widths and centres fixed
-    basis = np.exp(-(((x[:, None] - b0) / c0) ** 2))
-    a0, *_ = np.linalg.lstsq(basis, y, rcond=None)
-    p0 = np.column_stack([a0, b0, c0]).ravel()
-    lo = np.tile([-np.inf, -0.5 * span, span * 1e-3], n_terms)
-    hi = np.tile([np.inf, 1.5 * span, 4 * span], n_terms)
-    p = _solve(lambda p: _gauss(p, x) - y, lambda p: _gauss_jac(p, x), p0, lo, hi)
-    p[2::3] = np.abs(p[2::3])  # only c^2 matters
-    if p[2::3].min() < lo[2] or not np.all(np.isfinite(p)):
-        p = _solve(lambda p: _gauss(p, x) - y, lambda p: _gauss_jac(p, x), p0, lo, hi, bounded=True)
-    sse, r2, rmse = quality(y, _gauss(p, x))
-    return Fit("gaussian", tuple(map(float, p)), float(t[0]), sse, r2, rmse, n_terms)
+def fit_batch(family: str, t: np.ndarray, ys: np.ndarray, /, *, n_terms: int = 8,
+              max_omega: float | None = None) -> list[Fit]:
+    """Fit one family to every row of ``ys`` (B, N)."""
+    if family == "sines":
+        return fit_sines_batch(t, ys, n_terms=n_terms, max_omega=max_omega)
+    if family == "gaussian":
+        return fit_gaussian_batch(t, ys, n_terms=n_terms)
+    if family == "fourier":
+        return [fit_fourier(t, y, n_terms=n_terms, max_omega=max_omega) for y in np.atleast_2d(ys)]
+    raise ValueError(f"unknown fit family {family!r}; expected one of {', '.join(FAMILIES)}")
 
 
 FITTERS: dict[str, Callable[..., Fit]] = {
@@ -364,8 +427,8 @@ def fit_segments(
             fit_idx = np.append(fit_idx, idx[-1])
         w = weights[k][idx] / weight_sum[idx]
         for fam in families:
-            for j in range(q.shape[1]):
-                f = fit_family(fam, t[fit_idx], q[fit_idx, j], n_terms=n_terms, max_omega=max_omega)
+            fits = fit_batch(fam, t[fit_idx], q[fit_idx].T, n_terms=n_terms, max_omega=max_omega)
+            for j, f in enumerate(fits):
                 out[fam][idx, j] += w * f(t[idx])
     table: dict[str, dict[str, dict[str, float]]] = {}
     for j, name in enumerate(joints):

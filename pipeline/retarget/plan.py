@@ -66,7 +66,7 @@ class RetargetConfig:
     k_ankle_vertical: float = param(0.0, min=0.0, max=10.0, doc="k_23 override (0 = from geometry)")
     # composition
     trim_swings: int = param(1, min=0, max=10, doc="swings dropped at each end of the person's walk")
-    n_steady_cycles: int = param(0, min=0, max=100, doc="steady gait cycles used (0 = all)")
+    n_steady_cycles: int = param(2, min=0, max=100, doc="steady gait cycles used (0 = all)")
     min_steady_cycles: int = param(1, min=1, max=100, doc="fewer steady cycles make the trial unusable")
     n_accel_steps: int = param(2, min=0, max=10, doc="accelerating steps before the steady cycles")
     n_decel_steps: int = param(2, min=0, max=10, doc="decelerating steps after them (then a closing step)")
@@ -97,8 +97,10 @@ class RetargetConfig:
     fit_family: str = param("sines", choices=("sines", "fourier", "gaussian"), doc="family the sample stores")
     fit_terms: int = param(8, min=1, max=20, doc="terms of every fit family")
     fit_rate_hz: float = param(50.0, unit="Hz", min=5.0, max=1000.0, doc="samples per second the fits use")
+    fit_segment: str = param("support", choices=("support", "step", "cycle"),
+                             doc="fit segments: every support phase, every step, or every gait cycle")
     fit_blend_s: float = param(0.2, unit="s", min=0.0, max=2.0, doc="cross-fade between segment fits")
-    fit_max_frequency_hz: float = param(3.0, unit="Hz", min=0.1, max=100.0,
+    fit_max_frequency_hz: float = param(6.0, unit="Hz", min=0.1, max=100.0,
                                         doc="highest frequency a fit term may have (ripples move the ZMP)")
     fit_compare: bool = param(True, doc="fit all three families (the table); false: only the chosen one")
     # checks
@@ -194,17 +196,20 @@ def _walk_height_limit(model: RobotModel, soles: dict[str, np.ndarray], pelvis_x
     return out
 
 
-def _segment_boundaries(plan: compose.Plan, n_per: int = 2) -> list[float]:
-    """Fit segment edges: phase boundaries and the double-support mid-points after every ``n_per`` steps."""
+def _segment_boundaries(plan: compose.Plan, kind: str) -> list[float]:
+    """Fit segment edges: the phase boundaries, plus per ``kind``: ``cycle`` the double-support mid-points
+    after every second step, ``step`` after every step, ``support`` every lift-off and landing."""
     edges = {b for a, b in plan.phase_spans.values()}
     steps = plan.steps
+    if kind == "support":
+        for st in steps:
+            edges.update((st.lift_s, st.land_s))
+        return sorted(edges)
+    every = 2 if kind == "cycle" else 1
     count = 0
-    prev_phase = None
     for a, b in zip(steps[:-1], steps[1:], strict=True):
-        count = 0 if a.phase != prev_phase else count
-        prev_phase = a.phase
-        count += 1
-        if count % n_per == 0 and a.phase == b.phase:
+        count = count + 1 if a.phase == b.phase else 0
+        if a.phase == b.phase and count % every == 0:
             edges.add(0.5 * (a.land_s + b.lift_s))
     return sorted(edges)
 
@@ -342,12 +347,16 @@ def retarget(
     guess = balance.preview_control(t, zmp_ref, float(np.mean(target)), cfg.balance).com
     pelvis_z = height(guess)
     bp = None
-    for _ in range(3):
+    for attempt in range(6):
         try:
             bp = balance.plan_balance(model, t, tl.soles, tl.support.astype(str), pelvis_z, zmp_ref=zmp_ref,
                                       pelvis_xy0=guess, cfg=cfg.balance)
         except UnreachableError as exc:
-            raise TrialUnusable(trial, "retarget", f"the balanced plan is out of the leg's reach: {exc}") from None
+            # the corrected pelvis wandered out of reach: walk 5 mm lower and plan again
+            if attempt == 5:
+                raise TrialUnusable(trial, "retarget", f"the balanced plan is out of the leg's reach: {exc}") from None
+            pelvis_z = compose.pelvis_height_profile(plan, t, stand_m=stand_z, walk_m=pelvis_z - 0.005)
+            continue
         guess = bp.pelvis_pos[:, :2]
         new_z = np.minimum(pelvis_z, height(guess))
         if float(np.max(pelvis_z - new_z)) < 1e-4:
@@ -390,7 +399,7 @@ def retarget(
     q_smooth = fit.moving_average(q, half_width=half)
     q_smooth, _ = _flat_feet(model, q_smooth, tr, cfg.flatfoot_rule)
     families = fit.FAMILIES if cfg.fit_compare else (cfg.fit_family,)
-    bounds = _segment_boundaries(plan)
+    bounds = _segment_boundaries(plan, cfg.fit_segment)
     if tr.t[-1] < plan.duration_s - 1e-9 or tr.t.size != t.size:
         bounds = [b * tr.t[-1] / plan.duration_s for b in bounds]  # stretched time: rough but smooth
     fits = fit.fit_segments(tr.t, q_smooth, bounds, joints=list(model.joint_names), families=families,
