@@ -259,9 +259,15 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
     dt = cfg.time_step_s
     t_end = t_plan[-1] - t_plan[0] if duration_s is None else min(duration_s, t_plan[-1] - t_plan[0])
     n_steps = int(math.floor(t_end / dt + 1e-9))
-    t_steps = t_plan[0] + dt * np.arange(1, n_steps + 1)
-    q_steps = np.column_stack([np.interp(t_steps, t_plan, q_plan[:, i]) for i in range(q_plan.shape[1])])
-    qd_steps = np.column_stack([np.interp(t_steps, t_plan, qd_plan[:, i]) for i in range(q_plan.shape[1])])
+    # step k runs from t_k to t_k+1. PyBullet's position motor drives the joint so that it is at the target
+    # *as of the step's start* while moving at the target velocity (its error term uses the current angle),
+    # so step k is commanded the sample at t_k and ends at the sample of t_k+1; commanding t_k+1 instead
+    # makes the joint run exactly one step (v dt, 0.11 deg at 2 rad/s) ahead of the sample.
+    t_cmd = t_plan[0] + dt * np.arange(n_steps + 1)
+    q_cmd = np.column_stack([np.interp(t_cmd, t_plan, q_plan[:, i]) for i in range(q_plan.shape[1])])
+    qd_cmd = np.column_stack([np.interp(t_cmd, t_plan, qd_plan[:, i]) for i in range(q_plan.shape[1])])
+    t_steps = t_cmd[1:]  # the time at the end of step k
+    q_steps = q_cmd[1:]  # the sample there: what the state after step k is compared with
     record_every = max(1, round(1.0 / (cfg.record_rate_hz * dt)))
 
     with _stdout_silenced():  # the DIRECT connect prints "argv[0]=" on fd 1
@@ -335,8 +341,8 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
         forces = [float(e) for e in robot.effort]
         kp = [cfg.position_gain] * len(jidx)
         kd = [cfg.velocity_gain] * len(jidx)
-        q_list = q_steps.tolist()
-        qd_list = qd_steps.tolist()
+        q_list = q_cmd[:-1].tolist()
+        qd_list = qd_cmd[:-1].tolist()
         pos_ctrl = pybullet.POSITION_CONTROL
         n_done = 0
         r = 0
