@@ -41,7 +41,16 @@ $(INSTALLED): pyproject.toml
 	touch $@
 
 ## build-library: ingest -> clean -> kinematics -> retarget -> verify -> library, for every capture in raw/
-build-library: $(LIBRARY)
+# A trial that fails a stage does not stop the others (-k); the library is built from every trial that
+# got through verify, and the command fails at the end if any trial failed (listed in processed/failed/).
+build-library: $(INSTALLED)
+	@rm -rf processed/failed
+	@$(MAKE) --no-print-directory -k trials; rc=$$?; \
+	  $(MAKE) --no-print-directory library || exit $$?; \
+	  if [ $$rc -ne 0 ]; then echo "build-library: some trials failed:"; cat processed/failed/*.txt 2>/dev/null; exit $$rc; fi
+
+trials: $(VERIFIED)
+library: $(LIBRARY)
 
 ## test: run the test suite (sets everything up first)
 test: $(INSTALLED)
@@ -85,31 +94,34 @@ STAMP_EXTRA_retarget := --extra configs/robots
 STAMP_EXTRA_verify := --extra configs/robots
 FORCE:
 
+# on a stage's failure: note the trial in processed/failed/ and fail the rule
+failed = { rm -f $@; mkdir -p processed/failed; echo "  $(notdir $@): $(1) failed" > processed/failed/$(basename $(notdir $@)).txt; exit 1; }
+
 # --- per-trial chain ----------------------------------------------------------------------------------
 define capture_rule
 processed/ingested/$(call trial,$(1)).parquet: $(1) $(STAMPS)/ingest.stamp | $(INSTALLED)
-	$(WALKLIB) ingest $$< -o $$@
+	$(WALKLIB) ingest $$< -o $$@ || $$(call failed,ingest)
 endef
 $(foreach c,$(CAPTURES),$(eval $(call capture_rule,$(c))))
 
 processed/tracks/%.parquet: processed/ingested/%.parquet $(STAMPS)/clean.stamp | $(INSTALLED)
-	$(WALKLIB) clean $< -o $@
+	$(WALKLIB) clean $< -o $@ || $(call failed,clean)
 
 processed/kinematics/%.parquet: processed/tracks/%.parquet $(STAMPS)/kinematics.stamp | $(INSTALLED)
-	$(WALKLIB) kinematics $< -o $@
+	$(WALKLIB) kinematics $< -o $@ || $(call failed,kinematics)
 
 processed/samples/%.parquet: processed/kinematics/%.parquet $(STAMPS)/retarget.stamp | $(INSTALLED)
-	$(WALKLIB) retarget $< -o $@
+	$(WALKLIB) retarget $< -o $@ || $(call failed,retarget)
 
 processed/verified/%.json: processed/samples/%.parquet $(STAMPS)/verify.stamp | $(INSTALLED)
-	$(WALKLIB) verify $< -o $@
+	$(WALKLIB) verify $< -o $@ || $(call failed,verify)
 
-$(LIBRARY): $(VERIFIED) $(STAMPS)/library.stamp | $(INSTALLED)
+$(LIBRARY): $(wildcard processed/verified/*.json) $(STAMPS)/library.stamp | $(INSTALLED)
 	$(WALKLIB) library processed/verified -o processed/library
 
 reports/follow/%/summary.json: $(LIBRARY) $(STAMPS)/follow.stamp | $(INSTALLED)
 	$(WALKLIB) follow $(firstword $(wildcard raw/follow/$*.csv.gz raw/follow/$*.csv)) --library processed/library -o reports/follow/$*
 
-.PHONY: help setup build-library test check follow recordings reports all bench lint clean FORCE
+.PHONY: help setup build-library trials library test check follow recordings reports all bench lint clean FORCE
 .SECONDARY:
 .DELETE_ON_ERROR:
