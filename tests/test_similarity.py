@@ -69,6 +69,108 @@ def test_rank_exact_ties_keep_row_order() -> None:
     assert similarity.rank_with_ties([0.5, 0.5, 0.5], [0, 0, 0], tie_tolerance=0).tolist() == [0, 1, 2]
 
 
+# ------------------------------------------------------------------ section 4, Q_c (PAPER.md 4, 5.3)
+def test_s1_mean_and_printed_sum_by_hand() -> None:
+    """S1 over two steps: mean of relative differences by default, their sum in the printed form."""
+    # |0.20-0.18|/0.20 = 0.1 and |0.25-0.25|/0.25 = 0 -> mean 0.05, sum 0.1
+    assert similarity.s1_step_length([0.20, 0.25], [0.18, 0.25]) == pytest.approx(1 / 1.05)
+    assert similarity.s1_step_length([0.20, 0.25], [0.18, 0.25], reduction="sum") == pytest.approx(1 / 1.1)
+
+
+def test_s1_one_step_and_identical() -> None:
+    """One step works; identical steps give exactly 1; the printed sum falls with more equal steps."""
+    assert similarity.s1_step_length([0.2], [0.1]) == pytest.approx(1 / 1.5)
+    assert similarity.s2_step_height([0.03, 0.04], [0.03, 0.04]) == 1.0
+    two = similarity.s1_step_length([0.2, 0.2], [0.1, 0.1], reduction="sum")
+    assert two == pytest.approx(1 / 2) and similarity.s1_step_length([0.2, 0.2], [0.1, 0.1]) == pytest.approx(1 / 1.5)
+
+
+def test_s3_s4_by_hand() -> None:
+    """S3 and S4 divide by the robot's value: T 8 vs 7.2 -> 1/1.1; duty 4 vs 3 -> 1/1.25."""
+    assert similarity.s3_period(8.0, 7.2) == pytest.approx(1 / 1.1)
+    assert similarity.s4_duty_ratio(4.0, 3.0) == pytest.approx(1 / 1.25)
+    assert similarity.s3_period(7.2, 7.2) == 1.0
+
+
+def test_step_similarity_rejects_bad_input() -> None:
+    """Zero robot values (they divide), empty and mismatched step lists raise ValueError."""
+    for args in (([0.0], [0.1]), ([], []), ([0.1, 0.2], [0.1])):
+        with pytest.raises(ValueError):
+            similarity.s1_step_length(*args)
+
+
+def test_s_c_weights_by_hand() -> None:
+    """S_C = sum beta_i S_i; beta must sum to 1."""
+    assert similarity.s_c([1.0, 0.5, 0.8, 0.4], [0.4, 0.1, 0.3, 0.2]) == pytest.approx(0.4 + 0.05 + 0.24 + 0.08)
+    with pytest.raises(ValueError, match="sum to 1"):
+        similarity.s_c([1, 1, 1, 1], [0.5, 0.5, 0.5, 0.5])
+
+
+def test_s_j_by_hand_and_identical() -> None:
+    """S_J over two joints and two instants, mean over time; identical motions give 1; zero angles are fine."""
+    rng = np.array([2.0, 1.0])
+    vrng = np.array([10.0, 10.0])
+    th_r = np.array([[0.0, 0.0], [0.2, 0.1]])
+    th_h = np.array([[0.2, 0.0], [0.2, 0.0]])  # per instant: 0.1 + 0 and 0 + 0.1 -> mean 0.1
+    v = np.zeros((2, 2))
+    vh = np.array([[1.0, 1.0], [0.0, 0.0]])  # per instant 0.2 and 0 -> mean 0.1
+    s = similarity.s_j(th_r, th_h, v, vh, angle_range=rng, velocity_range=vrng, lam=0.7)
+    assert s == pytest.approx(0.7 / 1.1 + 0.3 / 1.1)
+    s_sum = similarity.s_j(th_r, th_h, v, vh, angle_range=rng, velocity_range=vrng, lam=0.7, reduction="sum")
+    assert s_sum == pytest.approx(0.7 / 1.2 + 0.3 / 1.2)
+    z = np.zeros((5, 2))
+    assert similarity.s_j(z, z, z, z, angle_range=rng, velocity_range=vrng, lam=0.5) == 1.0
+
+
+def test_s_total_by_hand() -> None:
+    """S = alpha S_C + (1 - alpha) S_J; alpha outside [0, 1] is refused."""
+    assert similarity.s_total(0.8, 0.6, alpha=0.25) == pytest.approx(0.2 + 0.45)
+    with pytest.raises(ValueError):
+        similarity.s_total(0.8, 0.6, alpha=1.5)
+
+
+def test_q_c_range_normalised_by_hand() -> None:
+    """Q_c with range normalisation: w (dtheta / range)^2 summed; identical postures give 0."""
+    q = similarity.q_c([[0.1, 0.0], [0.0, 0.0]], [0.0, 0.0], weights=[1.0, 0.5], joint_range=[1.0, 2.0])
+    np.testing.assert_allclose(q, [0.01, 0.0])
+    q2 = similarity.q_c([0.3, -0.2], [0.1, 0.2], weights=[1.0, 0.5], joint_range=[1.0, 2.0])
+    assert q2[0] == pytest.approx(0.2**2 + 0.5 * 0.2**2)
+
+
+def test_q_c_printed_form_and_zero_angles() -> None:
+    """The printed Q_c divides by theta_i: by hand; a zero angle gives inf unless both are zero."""
+    q = similarity.q_c([[0.2, 0.1]], [0.1, 0.1], weights=[1.0, 1.0], normalise="printed")
+    assert q[0] == pytest.approx(0.25)
+    assert similarity.q_c([0.0, 0.1], [0.0, 0.1], weights=[1, 1], normalise="printed")[0] == 0.0
+    assert np.isinf(similarity.q_c([0.0, 0.1], [0.05, 0.1], weights=[1, 1], normalise="printed")[0])
+    # the guarded (default) form stays finite at zero angles
+    assert np.isfinite(similarity.q_c([0.0, 0.1], [0.05, 0.1], weights=[1, 1], joint_range=[1, 1])[0])
+
+
+def test_s_ret_pair_identical_and_by_hand() -> None:
+    """S_(f-1) of a sample with itself is 1; against another, the S_ret form with the current as stored."""
+    a = {"step_length_m": 0.2, "period_s": 8.0, "speed_mps": 0.025}
+    assert similarity.s_ret_pair(a, a, weights=(0.25, 0.25, 0.5)) == pytest.approx(1.0)
+    b = {"step_length_m": 0.1, "period_s": 8.0, "speed_mps": 0.0125}
+    assert similarity.s_ret_pair(a, b, weights=(0.25, 0.25, 0.5)) == pytest.approx(0.25 / 1.5 + 0.25 + 0.5 / 1.5)
+
+
+def test_similarity_config_validated(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """[similarity]: the betas must sum to 1, qc_weights needs six values; the shipped table loads."""
+    from pipeline.config import DEFAULT_CONFIG, load_section
+    from pipeline.errors import ConfigError
+
+    cfg = load_section(DEFAULT_CONFIG, "similarity", similarity.SimilarityConfig)
+    assert sum(cfg.beta) == pytest.approx(1.0)
+    p = tmp_path / "c.toml"
+    p.write_text("[similarity]\nbeta1_step_length = 0.5\n")
+    with pytest.raises(ConfigError, match="sum to 1"):
+        load_section(p, "similarity", similarity.SimilarityConfig)
+    p.write_text("[similarity]\nqc_weights = [1.0, 1.0]\n")
+    with pytest.raises(ConfigError, match="6 values"):
+        load_section(p, "similarity", similarity.SimilarityConfig)
+
+
 def test_rank_top_k_equals_full_ranking() -> None:
     """The top-k shortcut (argpartition) gives the first k of the full ranking, ties and all."""
     rng = np.random.default_rng(3)
