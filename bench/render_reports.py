@@ -53,7 +53,7 @@ def main() -> int:
             t0 = time.perf_counter()
             r = subprocess.run([browser, *FLAGS, f"--user-data-dir={profile}", f"--screenshot={shot}",
                                 f"--window-size=1200,{args.height}", page.resolve().as_uri()],
-                               capture_output=True, text=True, timeout=120)
+                               capture_output=True, text=True, timeout=120, check=False)
             dt = time.perf_counter() - t0
         ink = float("nan")
         if r.returncode == 0 and shot.is_file():

@@ -175,7 +175,7 @@ def decimation_step(time_s: np.ndarray, max_rate_hz: float) -> int:
     dt = float(np.nanmedian(np.diff(time_s)))
     if not math.isfinite(dt) or dt <= 0:
         return 1
-    return max(1, int(math.ceil((1.0 / dt) / max_rate_hz - 1e-9)))
+    return max(1, math.ceil((1.0 / dt) / max_rate_hz - 1e-9))
 
 
 def _points_by_row(pos: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -776,11 +776,14 @@ def log_follow(
             counts.update(_log_robot(rec, robot.urdf, tree, time_s[idx], angles, base))
             animated = True
     if robot_base is not None and not animated:
+        # no joint angles in the log: the robot is a box of its size standing at its base position
+        half = np.array([0.5 * (robot.foot_length_m if robot else 0.16), 0.15, 0.3])
         b = robot_base[idx].copy()
-        b[:, 2] = np.where(np.isnan(b[:, 2]), 0.5, b[:, 2])
-        flat, lengths = _points_by_row(b[:, None, :], np.ones((len(idx), 1), dtype=bool))
-        counts["world/robot/position"] = _send_points(rec, "world/robot/position", times_dec, flat, lengths,
-                                                      radius=0.05, colours=np.tile([230, 120, 0], (len(flat), 1)))
+        b[:, 2] = half[2]
+        rec.send_columns("world/robot/position", indexes=times_dec,
+                         columns=rr.Boxes3D.columns(centers=b, half_sizes=np.tile(half, (len(b), 1)),
+                                                    colors=np.tile([230, 120, 0], (len(b), 1)).astype(np.uint8)))
+        counts["world/robot/position"] = len(b)
     if "error_mm" in log:
         counts["plots/error_mm"] = _send_series(rec, cfg.series_max_rate_hz, "plots/error_mm", time_s, log["error_mm"].to_numpy(dtype=float),
                                                 name="following error [mm]", colour=(230, 50, 50))

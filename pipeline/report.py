@@ -21,6 +21,7 @@ sources independently and compare. Files are written atomically (HTML and PNG).
 from __future__ import annotations
 
 import html
+import itertools
 import math
 import os
 import tomllib
@@ -280,7 +281,7 @@ def gait_window(summary: Mapping[str, Any] | None, time_s: np.ndarray | None, *,
             if best is None or cand[1] - cand[0] > best[1] - best[0]:
                 best = cand
             continue
-        pairs = list(zip(hs[:-1], hs[1:], strict=True))
+        pairs = list(itertools.pairwise(hs))
         cand = min(pairs, key=lambda p: abs(0.5 * (p[0] + p[1]) - mid))
         if best is None or abs(0.5 * sum(cand) - mid) < abs(0.5 * sum(best) - mid):
             best = cand

@@ -9,12 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from viz_data import JOINTS, MARKERS, build_tree, mini_robot
 
 from pipeline import record
 from pipeline.cli import main
 from pipeline.io.artifacts import read_json, read_parquet, write_parquet
-
-from viz_data import JOINTS, MARKERS, build_tree, mini_robot  # noqa: I001 - tests/ helper
 
 
 @pytest.fixture(autouse=True)
@@ -31,13 +30,14 @@ def tree(tmp_path: Path) -> dict[str, Path]:
     return paths
 
 
-def _trial(tree: dict[str, Path], target: Path, cfg: record.RecordConfig = record.RecordConfig()) -> dict:
+def _trial(tree: dict[str, Path], target: Path, cfg: record.RecordConfig | None = None) -> dict:
     tracks, meta = read_parquet(tree["tracks"])
     raw, _ = read_parquet(tree["ingested"])
     kin, _ = read_parquet(tree["kinematics"])
     summary = read_json(tree["kinematics_json"])
     record.save_recording(target, lambda rec: record.log_trial(rec, tracks, meta, raw=raw, kinematics=kin,
-                                                                 summary=summary, cfg=cfg), recording_id="t")
+                                                                 summary=summary, cfg=cfg or record.RecordConfig()),
+                          recording_id="t")
     return record.read_recording(target)
 
 
@@ -211,7 +211,7 @@ def test_follow_recording_layout(tree: dict[str, Path], tmp_path: Path) -> None:
 
 def test_follow_recording_animates_robot_when_log_has_joints(tree: dict[str, Path], tmp_path: Path) -> None:
     """A follow log carrying the URDF's joint columns animates the robot model instead of a point."""
-    log, meta = read_parquet(tree["follow_log"])
+    log, _ = read_parquet(tree["follow_log"])
     for j in JOINTS:
         log[j] = 0.1 * np.sin(log["time_s"].to_numpy())
     target = tmp_path / "fj.rrd"
@@ -233,7 +233,7 @@ def test_cli_record_all(tree: dict[str, Path], tmp_path: Path, monkeypatch: pyte
     if Path(rerun_cli).exists():
         for name in out:
             r = subprocess.run([rerun_cli, "rrd", "verify", f"reports/recordings/{name}"], capture_output=True,
-                               text=True, timeout=60)
+                               text=True, timeout=60, check=False)
             assert r.returncode == 0, r.stdout + r.stderr
 
 

@@ -14,11 +14,10 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
+from viz_data import build_tree, mini_robot
 
 from pipeline import report
 from pipeline.cli import main
-
-from viz_data import build_tree, mini_robot  # noqa: I001 - tests/ helper
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "pipeline.toml"
 

@@ -21,7 +21,7 @@ SUFFIX = {"trial": ".trial.rrd", "sample": ".sample.rrd", "follow": ".follow.rrd
 ROBOTS = Path(__file__).resolve().parents[2] / "configs" / "robots"
 
 
-def _cfg(config_path: Path):  # noqa: ANN202 - the dataclass lives in pipeline.record (lazy import)
+def _cfg(config_path: Path):
     from pipeline.record import RecordConfig
 
     return load_section(config_path, "record", RecordConfig)
@@ -34,13 +34,13 @@ def _sibling(path: Path, stage: str, suffix: str) -> Path:
     return path.parent.parent / stage / f"{trial_id(path)}{suffix}"
 
 
-def _require(frame, path: Path, *columns: str) -> None:  # noqa: ANN001
+def _require(frame, path: Path, *columns: str) -> None:
     missing = [c for c in columns if c not in frame.columns]
     if missing:
         raise InputError(path, f"no {', '.join(missing)} column (is this a walklib artefact?)")
 
 
-def _triples(frame, names: tuple[str, ...]) -> np.ndarray:  # noqa: ANN001
+def _triples(frame, names: tuple[str, ...]) -> np.ndarray:
     """(K, 3) points of the ``<name>_x_m/_y_m/_z_m`` columns present (for the default camera)."""
     pts = [frame[[f"{n}_{a}_m" for a in "xyz"]].to_numpy(dtype=float) for n in names
            if all(f"{n}_{a}_m" in frame for a in "xyz")]
@@ -115,7 +115,7 @@ def sample_job(src: Path, dst: Path, *, config_path: Path, robots: Path) -> list
     return warnings
 
 
-def person_tracks(tid: str, src: Path, processed: Path, raw: Path, config_path: Path):  # noqa: ANN201
+def person_tracks(tid: str, src: Path, processed: Path, raw: Path, config_path: Path):
     """The person's markers of follow trial ``tid``: ``<src>/person.parquet`` or processed/tracks/<tid>.parquet,
     else the raw capture raw/follow/<tid>.csv[.gz] ingested in memory as the follow stage does. None if none."""
     from pipeline.io.artifacts import read_parquet
@@ -193,7 +193,7 @@ def _pairs(kind: str, inputs: Sequence[Path], output: Path) -> list[tuple[Path, 
     return out
 
 
-def _job(kind: str, config_path: Path, robots: Path, processed: Path):  # noqa: ANN202
+def _job(kind: str, config_path: Path, robots: Path, processed: Path):
     if kind == "trial":
         return functools.partial(trial_job, config_path=config_path)
     if kind == "sample":
