@@ -35,7 +35,7 @@ for t in p175_paper p178_paper; do
   for ext in csv.gz truth.parquet truth.json; do ln -sfn "../$t.$ext" "raw/follow/$t.$ext"; done
 done
 # speed changes inside the robot's range: slow, faster, slow, stop
-synth -o raw/follow/p175_speedchange.csv.gz --height-m 1.75 --speed-mps 0.05 --speed-profile "16:0.15,28:0.05,42:0" --rate-hz 120 --seed 2175 --occlusion low
+synth -o raw/follow/p175_speedchange.csv.gz --height-m 1.75 --speed-mps 0.05 --speed-profile "16:0.15,28:0.05,48:0" --rate-hz 120 --seed 2175 --occlusion low
 synth -o raw/follow/p168_speedchange.csv.gz --height-m 1.68 --speed-mps 0.08 --speed-profile "12:0.25,22:0.10,34:0" --rate-hz 120 --seed 2168 --occlusion low --heading-deg 45
 # where the paper never went: a person at about 0.2 m/s, near the top of the library's range
 synth -o raw/follow/p180_v020.csv.gz --height-m 1.80 --speed-mps 0.20 --rate-hz 240 --seed 2180 --occlusion low

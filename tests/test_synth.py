@@ -364,7 +364,10 @@ def test_speed_profile_changes_the_steady_speed() -> None:
     levels = {round(r["target_speed_mps"], 6): r for r in cap.summary["steady_by_speed"]}
     assert set(levels) == {0.6, 1.2}
     assert levels[1.2]["speed_mps"] == pytest.approx(1.2, rel=1e-3) and levels[1.2]["n_steps"] >= 2
-    # the summary is one level's, never a median across levels
+    # every steady stride runs at its level's speed exactly; the summary is one level's, never a median across
+    for st in cap.summary["steps"]:
+        if st["steady"] and st["speed_mps"] is not None:
+            assert st["speed_mps"] == pytest.approx(st["target_speed_mps"], rel=1e-6)
     assert any(cap.summary["speed_mps"] == r["speed_mps"] for r in levels.values())
 
 

@@ -90,8 +90,9 @@ class SynthConfig:
     accel_strides: float = param(1.0, min=0.3, max=5.0, doc="speed ramps last this many stride periods")
     first_step_fraction: float = param(0.5, min=0.0, max=1.0, doc="the first step is at least this fraction of a stride")
     cadence_ramp_fraction: float = param(0.3, min=0.05, max=1.0,
-                                         doc="the cadence ramp lasts this fraction of the speed ramp when speeding "
-                                             "up, and the speed ramp over this fraction when slowing down mid-walk")
+                                         doc="when speeding up, the cadence ramp lasts this fraction of the speed ramp")
+    cadence_brake_factor: float = param(1.5, min=1.0, max=5.0,
+                                        doc="when slowing down mid-walk, the cadence ramp lasts this many speed ramps")
     first_swing: str = param("r", choices=("l", "r"), doc="the foot that lifts first")
     stride_coef: float = param(2.25, min=0.5, max=5.0, doc="S/L = stride_coef * Froude_speed**stride_exponent")
     stride_exponent: float = param(0.5, min=0.2, max=1.0, doc="Grieve's square-root relation")
@@ -322,6 +323,7 @@ class Plan:
     t_stop: float
     duration_s: float
     levels: list[tuple[float, float]] = field(default_factory=list)  # (time, target speed)
+    v_cadence: Array | None = None  # the speed whose stride period sets the cadence [m/s]
 
 
 def _minjerk(tau: Array) -> Array:
@@ -410,7 +412,7 @@ def plan_walk(cfg: SynthConfig, body: Body, profile: list[tuple[float, float]]) 
             if vc > vp:
                 cad_ramps.append(d * cfg.cadence_ramp_fraction)
             elif vc > 0:
-                cad_ramps.append(max(d, min(d / cfg.cadence_ramp_fraction, 0.95 * (tn - tc))))
+                cad_ramps.append(max(d, min(d * cfg.cadence_brake_factor, 0.95 * (tn - tc))))
             else:
                 cad_ramps.append(d)
         v_cad, _ = _speed_curve(t, lv, cad_ramps)
@@ -482,7 +484,7 @@ def plan_walk(cfg: SynthConfig, body: Body, profile: list[tuple[float, float]]) 
     elif t_done > duration + 1e-9:
         raise ValueError(f"duration {cfg.duration_s:g} s is too short for this walk (needs {t_done:.1f} s)")
     # steady strides: the whole stride at a constant target speed after its ramp
-    plan = Plan(t, v, x, tgt, swings, t_go, t_stop, float(duration), lv)
+    plan = Plan(t, v, x, tgt, swings, t_go, t_stop, float(duration), lv, v_cad)
     _foot_timing(plan, cfg, body, gait)
     return plan, gait
 
@@ -507,18 +509,20 @@ def _foot_timing(plan: Plan, cfg: SynthConfig, body: Body, gait: Gait) -> None:
             sw.t_ff = sw.t_hs + min(cfg.loading_fraction * (nxt - sw.t_hs), 0.45 * (nxt - sw.t_hs))
             sw.clearance_m = leg * (cfg.clearance_base_ratio + cfg.clearance_per_stride * rel)
             prev_hs, prev_ff = sw.t_hs, sw.t_ff
-    # steady: from the mid-stance that placed this swing's start foothold to the same foot's next lift-off,
-    # the target speed is constant and its ramp is done
+    # steady: from the same foot's previous lift-off to its next one the target speed is constant and both
+    # its speed and cadence ramps are done
     t, v, tgt = plan.t, plan.v, plan.v_target
     for side, sws in by_side.items():
         for i, sw in enumerate(sws):
             if i == 0 or i + 1 >= len(sws):
                 continue
-            # stride length = pelvis travel between the mid-stances that placed both footholds
-            t0 = sws[i - 1].t_hs + cfg.foothold_stance_fraction * (sw.t_lo - sws[i - 1].t_hs)
-            sel = (t >= t0 - 1e-9) & (t <= sws[i + 1].t_lo + 1e-9)
-            if sel.any() and tgt[sel].min() > 0 and np.allclose(v[sel], tgt[sel], rtol=1e-6, atol=1e-9) \
-                    and np.ptp(tgt[sel]) == 0:
+            # the stride length is the pelvis travel between the stance instants that placed both footholds,
+            # and those depend on the swing timing since the previous lift-off of this foot
+            sel = (t >= sws[i - 1].t_lo - 1e-9) & (t <= sws[i + 1].t_lo + 1e-9)
+            vc = plan.v_cadence if plan.v_cadence is not None else v
+            if sel.any() and tgt[sel].min() > 0 and np.ptp(tgt[sel]) == 0 \
+                    and np.allclose(v[sel], tgt[sel], rtol=1e-6, atol=1e-9) \
+                    and np.allclose(vc[sel], tgt[sel], rtol=1e-6, atol=1e-9):
                 sw.steady = True
                 sw.target_mps = float(tgt[sel][0])
 
