@@ -501,10 +501,12 @@ def _robot_params(plan: compose.Plan) -> dict[str, float]:
     lengths = [s.length_m for s in st]
     heights = [s.height_m for s in st]
     periods = []
-    for side in "lr":
-        lifts = [s.lift_s for s in st if s.side == side]
-        periods += list(np.diff(lifts))
-    period = float(np.median(periods)) if periods else float(2 * np.mean([s.land_s - s.lift_s for s in st]))
+    for i, a in enumerate(plan.steps):
+        # lift-off to the same foot's next lift-off, for every steady step (the next may be decelerating)
+        nxt = next((b for b in plan.steps[i + 1:] if b.side == a.side), None)
+        if a.phase == "steady" and nxt is not None:
+            periods.append(nxt.lift_s - a.lift_s)
+    period = float(np.median(periods))
     single = float(np.mean([s.land_s - s.lift_s for s in st])) * 2
     double = max(period - single, 1e-9)
     length = float(np.median(lengths))
