@@ -58,6 +58,9 @@ class JointCentreConfig:
     knee_method: str = param("markers", choices=KNEE_METHODS,
                              doc="markers (medial/lateral mid-point or lateral marker + offset), axis, circle3, sphere")
     ankle_method: str = param("markers", choices=ANKLE_METHODS, doc="as knee_method")
+    ankle_axis: str = param("knee", choices=("knee", "functional"),
+                            doc="the ankle's lateral axis for the lateral-marker offset: the knee's flexion axis, "
+                                "or the ankle's own plane fit (poor: the ankle turns about two axes)")
     knee_offset_m: float = param(0.06, unit="m", min=0.0, max=0.2,
                                  doc="lateral knee marker to knee centre along the knee axis (half knee width + "
                                      "marker base) for a person of offset_height_m")
@@ -392,7 +395,7 @@ def _lateral_axis_local(parent: tuple[Array, Array], pelvis: tuple[Array, Array]
 def _distal(markers: Mapping[str, Array], joint: str, side: str, method: str, offset_m: float,
             parent: tuple[Array, Array], child_pts: Sequence[Array], lateral: str, medial: str,
             pelvis: tuple[Array, Array], still: Array, cfg: JointCentreConfig, jc: JointCentres,
-            fallback_axis: tuple[Array, str] | None = None) -> None:
+            fallback_axis: tuple[Array, str] | None = None, functional: bool = True) -> None:
     """Knee or ankle centre: ``markers`` (mid-point, or lateral marker + offset), ``axis``, ``circle3``, ``sphere``."""
     name = f"{joint}_{side}"
     rp, op = parent
@@ -412,7 +415,7 @@ def _distal(markers: Mapping[str, Array], joint: str, side: str, method: str, of
     if local:
         _, fdir, fspread = hinge_axis(local)
         quality["hinge_spread_m"] = fspread
-        if np.isfinite(fdir).all() and fspread >= cfg.min_hinge_spread_m:
+        if functional and np.isfinite(fdir).all() and fspread >= cfg.min_hinge_spread_m:
             fdir = fdir if np.dot(fdir, left_local) >= 0 else -fdir
             if np.degrees(np.arccos(np.clip(np.dot(fdir, left_local), -1, 1))) < 30.0:
                 left_local, axis_source = fdir, "functional axis"
@@ -542,5 +545,6 @@ def locate_joint_centres(
         foot_markers = list(_side_markers(markers, "foot", side, segments).values())
         _distal(markers, "ankle", side, cfg.ankle_method, cfg.ankle_offset_m * scale, shank, foot_markers,
                 "ankle_lat", "ankle_med", pelvis, still, cfg, jc,
-                fallback_axis=(jc.axes[f"knee_{side}"], "knee axis"))
+                fallback_axis=(jc.axes[f"knee_{side}"], "knee axis"),
+                functional=cfg.ankle_axis == "functional")
     return jc
