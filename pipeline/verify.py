@@ -54,8 +54,8 @@ class VerifyConfig:
     time_step_s: float = param(0.001, unit="s", min=1e-5, max=0.001, doc="physics step (1 ms or finer)")
     solver_iterations: int = param(50, min=1, max=1000, doc="PyBullet constraint solver iterations")
     record_rate_hz: float = param(200.0, unit="Hz", min=1.0, max=10000.0, doc="rate states are read at")
-    settle_s: float = param(0.02, unit="s", min=0.0, max=1.0,
-                            doc="first seconds left out of the CoP margin (PyBullet builds the contact manifold)")
+    settle_s: float = param(0.2, unit="s", min=0.0, max=5.0,
+                            doc="the first pose is held this long before the sample starts (not measured)")
     position_gain: float = param(0.1, min=0.001, max=1.0, doc="PyBullet positionGain of the joint servos")
     velocity_gain: float = param(1.0, min=0.0, max=10.0, doc="PyBullet velocityGain of the joint servos")
     self_collision: bool = param(True, doc="feet/legs collide with each other (robot's exclude pairs apply)")
@@ -344,6 +344,12 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
         q_list = q_cmd[:-1].tolist()
         qd_list = qd_cmd[:-1].tolist()
         pos_ctrl = pybullet.POSITION_CONTROL
+        # settle: hold the first pose so the contacts load up (PyBullet builds a box's 4-point manifold over
+        # the first steps, and the robot sinks its 17 um) before the sample and the measurements start
+        for _ in range(int(round(cfg.settle_s / dt))):
+            c.setJointMotorControlArray(body, jidx, pos_ctrl, targetPositions=q_list[0], targetVelocities=[0.0] * len(jidx),
+                                        forces=forces, positionGains=kp, velocityGains=kd)
+            c.stepSimulation()
         n_done = 0
         r = 0
         for k in range(n_steps):
@@ -427,7 +433,9 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
         zmp = np.column_stack([np.interp(zt, t_plan, frame[k].to_numpy(dtype=float)) for k in ("zmp_x_m", "zmp_y_m")])
         if ok.any():
             zmp_rms = float(np.sqrt(np.mean(np.sum((rec_cop[ok] - zmp) ** 2, axis=1))))
-    margins = rec_margin[np.isfinite(rec_margin) & (rec_t >= cfg.settle_s)]
+    margin_ok = np.isfinite(rec_margin)
+    margins = rec_margin[margin_ok]
+    margin_time = float(rec_t[margin_ok][np.argmin(margins)]) if margins.size else float("nan")
     out: dict[str, Any] = {
         "friction": friction,
         "fell": fell_reason is not None,
@@ -442,6 +450,7 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
         "max_tracking_error_by_joint_deg": dict(zip(robot.joint_names, err_deg.max(axis=0).tolist(), strict=True))
         if err_deg.size else {},
         "min_cop_margin_mm": float(margins.min() * 1000.0) if margins.size else float("nan"),
+        "min_cop_margin_time_s": margin_time,
         "cop_zmp_rms_mm": zmp_rms * 1000.0,
         "max_foot_slip_mm": float(max(all_slips) * 1000.0) if all_slips else 0.0,
         "foot_slip_per_stance_mm": {s: [round(v * 1000.0, 4) for v in slips[s]] for s in SIDES},
