@@ -6,6 +6,7 @@ clean -> kinematics with the library functions and compared with their ground tr
 
     .venv/bin/python bench/bench_kinematics.py            # prints markdown tables, writes bench/out/kinematics.json
     .venv/bin/python bench/bench_kinematics.py --quick    # fewer cases (a minute)
+    .venv/bin/python bench/bench_kinematics.py --raw      # also every shipped capture in raw/ (a few minutes)
 """
 
 from __future__ import annotations
@@ -261,6 +262,34 @@ def real_trials(folder: Path) -> dict[str, tuple[pd.DataFrame, dict]]:
 # --------------------------------------------------------------------------------------------------
 
 
+def shipped_captures(folder: Path, kcfg: KinematicsConfig) -> dict[str, dict[str, Any]]:
+    """The default configuration on every capture in raw/ (and raw/follow/) against its truth."""
+    out: dict[str, dict[str, Any]] = {}
+    for raw in sorted((ROOT / "raw").glob("*.csv.gz")) + sorted((ROOT / "raw" / "follow").glob("*.csv.gz")):
+        name = raw.name[: -len(".csv.gz")]
+        key = f"follow/{name}" if raw.parent.name == "follow" else name
+        ingest_file(raw, folder / f"raw_{name}.ingested.parquet", config_path=DEFAULT_CONFIG, marker_set=None)
+        clean_file(folder / f"raw_{name}.ingested.parquet", folder / f"raw_{name}.parquet", config_path=DEFAULT_CONFIG)
+        df, meta = read_parquet(folder / f"raw_{name}.parquet")
+        truth, _ = read_parquet(raw.with_name(f"{name}.truth.parquet"))
+        truth = truth.astype({c: float for c in truth.columns if truth[c].dtype.kind == "f"})
+        tj = json.loads(raw.with_name(f"{name}.truth.json").read_text())
+        res = compute_kinematics(df, meta, kcfg, trial=name)
+        frame, _ = align_to_truth(res.frame, truth)
+        ev = event_errors_ms(res.summary["events"], tj["events"], window_s=0.6)
+        out[key] = {
+            "rate_hz": float(meta["rate_hz"]), "synth": {k: tj["synth"]["config"].get(k) for k in
+                                                          ("noise_mm", "occlusion", "height_m")},
+            "centres_mm": {j: float(np.mean([centre_rms_mm(frame[[f"{j}_centre_{s}_{a}" for a in "xyz"]].to_numpy(),
+                                                           truth, j, s) for s in "lr"])) for j in ("hip", "knee", "ankle")},
+            "worst_angle_deg": max(angle_rms_deg(frame, truth).items(), key=lambda kv: kv[1]),
+            "events": ev,
+            "parameters": {k: {"found": res.summary.get(k), "truth": tj.get(k)}
+                           for k in ("speed_mps", "step_length_m", "stride_time_s", "duty_ratio")},
+        }
+    return out
+
+
 def event_configs(kcfg: KinematicsConfig) -> dict[str, KinematicsConfig]:
     out = {}
     for d1 in (0.005, 0.01, 0.02):
@@ -278,6 +307,7 @@ def event_configs(kcfg: KinematicsConfig) -> dict[str, KinematicsConfig]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="only normal_1mm and slow_1mm")
+    ap.add_argument("--raw", action="store_true", help="also the shipped synthetic captures in raw/")
     args = ap.parse_args()
     kcfg = load_section(DEFAULT_CONFIG, "kinematics", KinematicsConfig)
     results: dict[str, Any] = {"rate_hz": RATE_HZ, "cases": {}, "real": {}, "defaults": dataclasses.asdict(kcfg)}
@@ -319,6 +349,8 @@ def main() -> None:
                 r = compute_kinematics(df, meta, ecfg, trial=name)
                 real[label] = {k: event_errors_ms(r.summary["events"], v) for k, v in refs.items() if v}
             results["real"][name] = real
+        if args.raw:
+            results["raw"] = shipped_captures(folder, kcfg)
     results["elapsed_s"] = time.perf_counter() - t_start
     OUT.parent.mkdir(parents=True, exist_ok=True)
     write_json(results, OUT)
@@ -378,6 +410,19 @@ def print_tables(r: Mapping[str, Any]) -> None:
         print(f"| {k} | " + " | ".join(
             f"{_f(r['cases'][c]['parameters'][k]['found'], 3)} / {_f(r['cases'][c]['parameters'][k]['truth'], 3)}"
             for c in cases) + " |")
+    if r.get("raw"):
+        print("\nShipped captures in raw/ (defaults; events matched within 0.6 s):\n")
+        print("| capture | Hz, noise, occlusion | hip / knee / ankle [mm] | worst angle [deg] | HS / TO MAE [ms] "
+              "| speed found / truth [m/s] | stride [s] |")
+        print("|---|---|---|---|---|---|---|")
+        for name, x in r["raw"].items():
+            c, e, p = x["centres_mm"], x["events"], x["parameters"]
+            print(f"| {name} | {x['rate_hz']:.0f}, {x['synth']['noise_mm']}, {x['synth']['occlusion']} | "
+                  f"{c['hip']:.1f} / {c['knee']:.1f} / {c['ankle']:.1f} | "
+                  f"{x['worst_angle_deg'][1]:.2f} ({x['worst_angle_deg'][0]}) | "
+                  f"{_f(e['heel_strike']['mae_ms'], 0)} / {_f(e['toe_off']['mae_ms'], 0)} | "
+                  f"{_f(p['speed_mps']['found'], 3)} / {_f(p['speed_mps']['truth'], 3)} | "
+                  f"{_f(p['stride_time_s']['found'], 2)} / {_f(p['stride_time_s']['truth'], 2)} |")
     print(f"\n({r['elapsed_s']:.0f} s; figures in {OUT.relative_to(ROOT)})")
 
 
