@@ -224,10 +224,26 @@ def coverage(index: pd.DataFrame, *, width_in: float = 10.0) -> Figure:
     for ax, (xc, yc) in zip(axes, pairs, strict=True):
         if xc in index and yc in index:
             ax.plot(index[xc], index[yc], "o", color="tab:green", ms=5, alpha=0.8)
+            if "sample_id" in index and len(index) <= 30:
+                for x, y, sid in zip(index[xc], index[yc], index["sample_id"].astype(str), strict=True):
+                    ax.annotate(sid, (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points", color="0.35")
         ax.set_xlabel(xc)
         ax.set_ylabel(yc)
         ax.grid(alpha=0.3)
-    fig.suptitle(f"Library coverage: {len(index)} samples", fontsize=11)
+    ax = axes[2]
+    if {"period_s", "step_length_m"} <= set(index.columns) and len(index):
+        # lines of constant speed (step length / period) through the period-step plane
+        t = np.linspace(max(1e-3, float(index["period_s"].min()) * 0.8), float(index["period_s"].max()) * 1.2, 50)
+        y_max = float(index["step_length_m"].max()) * 1.25
+        for v in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5):
+            t_label = min(t[-1], 0.9 * y_max / v)
+            if t_label < t[0]:
+                continue  # the line is above the plot
+            ax.plot(t, v * t, color="0.6", lw=0.7, ls=":")
+            ax.annotate(f"{v:g} m/s", (t_label, v * t_label), fontsize=6, color="0.45", ha="right")
+        ax.set_xlim(t[0], t[-1])
+        ax.set_ylim(0, y_max)
+    fig.suptitle(f"Library coverage: {len(index)} sample(s) (robot walking parameters)", fontsize=11)
     return fig
 
 

@@ -100,7 +100,7 @@ table{border-collapse:collapse;margin:.5em 0 1em;font-size:.88em}th,td{border:1p
 th{background:#eef2f7;text-align:left}td.num{text-align:right;font-variant-numeric:tabular-nums}
 tr:nth-child(even) td{background:#fafbfc}img{max-width:100%;border:1px solid #ddd;margin:.3em 0}
 .missing{background:#fff4e5;border-left:4px solid #f90;padding:.4em .8em}.ok{color:#170}.bad{color:#b00;font-weight:600}
-.scroll{overflow-x:auto;max-width:100%}code{background:#f3f3f3;padding:0 .25em}nav a{margin-right:1em}.caption{color:#555;font-size:.9em;margin-top:0}
+.scroll{overflow-x:auto;max-width:100%}td.long{min-width:22em}code{background:#f3f3f3;padding:0 .25em}nav a{margin-right:1em}.caption{color:#555;font-size:.9em;margin-top:0}
 """
 
 
@@ -149,7 +149,8 @@ def num_span(value: Any, src: str, *, scale: float = 1.0) -> str:
 
 
 def text_cell(x: Any) -> str:
-    return f"<td>{esc(x)}</td>"
+    text = str(x)
+    return f'<td class="long">{esc(text)}</td>' if len(text) > 40 else f"<td>{esc(text)}</td>"
 
 
 def table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
@@ -408,10 +409,19 @@ def trial_page(tid: str, layout: Layout, cfg: ReportConfig, written: Written) ->
     if recs:
         body.append("<p>Recordings: " + ", ".join(f"<code>rerun {esc(layout.rel(p))}</code>" for _, p in recs) + "</p>")
 
-    # --- quality
-    body.append("<h2>Data quality</h2>")
+    # --- what the stages said
     qc = a.get("qc")
     tracks = a.get("tracks")
+    kj = a.get("kinematics_json")
+    sample = a.get("sample")
+    smeta = sample[1] if sample else {}
+    warned = warnings_list([("ingest/clean", (tracks[1] if tracks else {}).get("warnings")),
+                            ("kinematics", (kj or {}).get("warnings")), ("retarget", smeta.get("warnings"))])
+    if warned:
+        body.append("<h2>Warnings</h2>" + warned)
+
+    # --- quality
+    body.append("<h2>Data quality</h2>")
     if qc is None:
         body.append(missing("the clean stage's quality report", layout.rel(a.path("qc")), a.why("qc")))
     else:
@@ -472,9 +482,6 @@ def trial_page(tid: str, layout: Layout, cfg: ReportConfig, written: Written) ->
                 body.append(missing("the raw (ingested) tracks", layout.rel(a.path("ingested")), a.why("ingested")))
 
     # --- walking parameters and body
-    kj = a.get("kinematics_json")
-    sample = a.get("sample")
-    smeta = sample[1] if sample else {}
     body.append("<h2>Walking parameters</h2>")
     if kj is None:
         body.append(missing("the kinematics summary", layout.rel(a.path("kinematics_json")), a.why("kinematics_json")))
@@ -502,6 +509,11 @@ def trial_page(tid: str, layout: Layout, cfg: ReportConfig, written: Written) ->
         ksrc = layout.rel(a.path("kinematics_json"))
         keys = [k for k in BODY_KEYS if k in bd] + sorted(k for k in bd if k not in BODY_KEYS and _is_number(bd[k]))
         body.append(table(["quantity", "person"], [[text_cell(k), num(bd[k], f"{ksrc}#/body/{k}")] for k in keys]))
+    if kj is not None and isinstance(kj.get("methods"), Mapping):
+        rows = flat_rows(kj["methods"], f"{layout.rel(a.path('kinematics_json'))}#/methods")
+        if rows:
+            body.append("<details><summary>How the kinematics stage got them (methods)</summary>"
+                        + table(["part", "method"], rows) + "</details>")
 
     # --- Figs. 6 and 7
     kin = a.get("kinematics")
@@ -549,9 +561,15 @@ def trial_page(tid: str, layout: Layout, cfg: ReportConfig, written: Written) ->
     else:
         body.append(fit_table(fit, layout.rel(a.path("sample")), joint_order=list(sample[0].columns)))
 
-    # --- the sample's plan and its verification
+    # --- the sample's plan, its own checks and its verification
     body.append("<h2>Robot sample and its verification</h2>")
     ver = a.get("verified")
+    if isinstance(smeta.get("checks"), Mapping) and smeta["checks"]:
+        ssrc = layout.rel(a.path("sample"))
+        rows = flat_rows(smeta["checks"], f"{ssrc}#meta/checks", depth=1)
+        if rows:
+            body.append("<p>The retarget stage's checks on the final trajectory:</p>"
+                        + table(["check", "value"], rows))
     if sample is not None:
         png = fig_dir / "sample_plan.png"
         _save(plots.sample_plan(sample[0], record.cop_trace(ver), width_in=w), png, cfg, written)
@@ -615,6 +633,32 @@ def fit_table(fit: Mapping[str, Any], src: str, *, joint_order: Sequence[str] = 
     if notes:
         out += "<p>" + "; ".join(notes) + "</p>\n"
     return out
+
+
+def flat_rows(obj: Mapping[str, Any], src: str, *, depth: int = 2, prefix: str = "") -> list[list[str]]:
+    """(key path, value) rows of a nested mapping's scalars (numbers with their source), ``depth`` levels deep."""
+    rows: list[list[str]] = []
+    for k in sorted(obj):
+        v = obj[k]
+        key = f"{prefix}{k}"
+        ptr = f"{src}/{str(k).replace('~', '~0').replace('/', '~1')}"
+        if isinstance(v, Mapping):
+            if depth > 1:
+                rows += flat_rows(v, ptr, depth=depth - 1, prefix=f"{key}/")
+        elif isinstance(v, list):
+            if v and all(isinstance(x, str) for x in v):
+                rows.append([text_cell(key), text_cell("; ".join(v))])
+        elif v is None or isinstance(v, (str, bool, np.bool_)) or _is_number(v):
+            rows.append([text_cell(key), num(v, ptr)])
+    return rows
+
+
+def warnings_list(sources: Sequence[tuple[str, Any]]) -> str:
+    """The stages' warnings about this trial, as a list naming the stage (empty string when none)."""
+    items = [(stage, str(w)) for stage, ws in sources if isinstance(ws, list) for w in ws]
+    if not items:
+        return ""
+    return "<ul>" + "".join(f"<li><b>{esc(stage)}</b>: {esc(w)}</li>" for stage, w in items) + "</ul>\n"
 
 
 def verification_table(ver: Mapping[str, Any], src: str) -> str:
@@ -713,7 +757,9 @@ def library_page(layout: Layout, cfg: ReportConfig, written: Written, trials: Se
                 rows.append([text_cell(f.stem)] + [text_cell("unreadable")] * len(keys))
                 continue
             src = layout.rel(f)
-            rows.append([text_cell(f.stem)] + [num(v.get(k), f"{src}#/{k}") if k in v else text_cell("-") for k in keys])
+            name = (f"<td>{link(page_dir, layout.out / 'trials' / f'{f.stem}.html', f.stem)}</td>"
+                    if f.stem in trials else text_cell(f.stem))
+            rows.append([name] + [num(v.get(k), f"{src}#/{k}") if k in v else text_cell("-") for k in keys])
         body.append("<p>Every verified sample (accepted or not):</p>" + table(["sample", *keys], rows))
 
     text = page("Walking-sample library", "\n".join(body), page_dir=page_dir, index=layout.out / "index.html")
@@ -853,8 +899,25 @@ def index_page(trials: Sequence[str], follows: Sequence[str], layout: Layout, wr
     return out
 
 
-def write_reports(layout: Layout, cfg: ReportConfig = ReportConfig()) -> Written:
-    """Write every page (trials, library, follow trials, index); a page that fails is reported, not fatal."""
+def _one_trial(t: str, layout: Layout, cfg: ReportConfig) -> tuple[str, Written, bool]:
+    """One trial page (for a worker process): (trial, what it wrote, ok)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    written = Written()
+    try:
+        trial_page(t, layout, cfg, written)
+        return t, written, True
+    except (WalklibError, ValueError, KeyError, TypeError) as exc:
+        written.warnings.append(f"trial {t}: page not written: {type(exc).__name__}: {exc}")
+        return t, written, False
+
+
+def write_reports(layout: Layout, cfg: ReportConfig = ReportConfig(), *, jobs: int = 1) -> Written:
+    """Write every page (trials, library, follow trials, index); a page that fails is reported, not fatal.
+
+    ``jobs`` > 1 (or -1: a process per core) writes the trial pages in parallel (joblib).
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -862,12 +925,18 @@ def write_reports(layout: Layout, cfg: ReportConfig = ReportConfig()) -> Written
     trials = trial_ids(layout)
     follows = follow_ids(layout)
     done_trials, done_follows = [], []
-    for t in trials:
-        try:
-            trial_page(t, layout, cfg, written)
+    if jobs != 1 and len(trials) > 1:
+        import joblib
+
+        results = joblib.Parallel(n_jobs=jobs)(joblib.delayed(_one_trial)(t, layout, cfg) for t in trials)
+    else:
+        results = [_one_trial(t, layout, cfg) for t in trials]
+    for t, w, ok in results:
+        written.pages += w.pages
+        written.images += w.images
+        written.warnings += w.warnings
+        if ok:
             done_trials.append(t)
-        except (WalklibError, ValueError, KeyError, TypeError) as exc:
-            written.warnings.append(f"trial {t}: page not written: {type(exc).__name__}: {exc}")
     try:
         library_page(layout, cfg, written, done_trials)
     except (WalklibError, ValueError, KeyError, TypeError) as exc:

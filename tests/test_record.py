@@ -222,6 +222,19 @@ def test_follow_recording_animates_robot_when_log_has_joints(tree: dict[str, Pat
     assert "/world/robot/position" not in info["entities"]
 
 
+def test_failed_recording_leaves_no_file(tmp_path: Path) -> None:
+    """A build that raises half-way leaves neither the target nor a temp file."""
+    import rerun as rr
+
+    def build(rec: object) -> None:
+        rec.log("x", rr.Points3D([[0.0, 0.0, 0.0]]))  # type: ignore[attr-defined]
+        raise RuntimeError("killed")
+
+    with pytest.raises(RuntimeError):
+        record.save_recording(tmp_path / "x.rrd", build, recording_id="x")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_cli_record_all(tree: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """`walklib record all` writes one verified .rrd per trial, sample and follow trial."""
     monkeypatch.chdir(tmp_path)

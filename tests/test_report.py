@@ -205,6 +205,10 @@ def test_pages_say_what_is_missing(tmp_path: Path) -> None:
     assert "Missing: follow trials" in index and "Missing: rerun recordings" in index
     for page in _all_pages(tmp_path / "reports"):
         _check_numbers(_parse(page), tmp_path)
+    # deterministic: the same artefacts give the same bytes
+    first = {p: p.read_bytes() for p in (tmp_path / "reports").rglob("*") if p.is_file()}
+    report.write_reports(layout, report.ReportConfig(dpi=40))
+    assert {p: p.read_bytes() for p in (tmp_path / "reports").rglob("*") if p.is_file()} == first
 
 
 def test_cli_report(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -218,7 +222,7 @@ def test_cli_report(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     cfg = tmp_path / "pipeline.toml"
     cfg.write_text(CONFIG.read_text().replace("\ndpi = 110 ", "\ndpi = 40 "))
     assert "dpi = 40" in cfg.read_text()
-    res = CliRunner().invoke(main, ["report", "-o", "reports", "--robots", "robots", "--config", str(cfg)])
+    res = CliRunner().invoke(main, ["report", "-o", "reports", "--robots", "robots", "--config", str(cfg), "-j", "2"])
     assert res.exit_code == 0, res.output
     index = _parse(tmp_path / "reports" / "index.html")
     assert {"trials/demo.html", "library.html", "following/f1.html"} <= set(index.links)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from pipeline.commands._common import config_option
+from pipeline.commands._common import config_option, jobs_option
 from pipeline.config import load_section
 from pipeline.errors import WalklibError
 
@@ -25,9 +25,10 @@ ROBOTS = Path(__file__).resolve().parents[2] / "configs" / "robots"
               help="The recordings folder [default: OUTPUT/recordings].")
 @click.option("--robots", type=click.Path(file_okay=False, path_type=Path), default=ROBOTS, show_default=True,
               help="Folder of robot URDF + TOML files.")
+@jobs_option
 @config_option
 def command(output: Path, processed: Path, follow_dir: Path | None, recordings: Path | None, robots: Path,
-            config_path: Path) -> None:
+            jobs: int, config_path: Path) -> None:
     """Write the HTML reports: one page per trial, the library, each follow trial, and reports/index.html.
 
     Pages say which artefact is missing where one is; nothing needs a server.
@@ -40,7 +41,7 @@ def command(output: Path, processed: Path, follow_dir: Path | None, recordings: 
         raise click.ClickException(str(exc)) from None
     layout = Layout(out=output, processed=processed, follow=follow_dir or output / "follow",
                     recordings=recordings or output / "recordings", robots=robots, config=config_path)
-    written = write_reports(layout, cfg)
+    written = write_reports(layout, cfg, jobs=jobs)
     for w in written.warnings:
         click.echo(f"warning: {w}", err=True)
     click.echo(f"report: {len(written.pages)} pages, {len(written.images)} figures; open {output / 'index.html'}",
