@@ -217,24 +217,43 @@ def fit_sines_batch(t: np.ndarray, ys: np.ndarray, /, *, n_terms: int = 8,
 
     Frequencies are free within [0, max_omega] [rad/s] (by the smooth map b = max (1 - cos beta) / 2, so
     Levenberg-Marquardt needs no bounds); the default bound is half the Nyquist frequency of ``t``, so a
-    fit cannot oscillate between the samples it was fitted to. Start: the FFT's largest bins.
+    fit cannot oscillate between the samples it was fitted to. Two starts, the better kept: the FFT's
+    largest bins, and the Fourier fit with n - 1 harmonics written as sines (so the sum of sines is never
+    worse than that Fourier form).
     """
     t = np.asarray(t, dtype=float)
     ys = np.atleast_2d(np.asarray(ys, dtype=float))
     x = t - t[0]
     om = _max_omega(x, max_omega)
-    p0 = []
-    for y in ys:
-        a, w, c = _fft_peaks(x, y, n_terms)
+    span = max(float(x[-1]), 1e-9)
+
+    def to_beta(a: np.ndarray, w: np.ndarray, c: np.ndarray) -> np.ndarray:
         w = np.clip(w, om * 1e-4, om * 0.999)
-        beta = np.arccos(1 - 2 * w / om)
-        p0.append(np.column_stack([a, beta, c]).ravel())
-    scale = np.maximum(np.abs(ys).max(axis=1, keepdims=True), 1e-9)
+        return np.column_stack([a, np.arccos(1 - 2 * w / om), c]).ravel()
+
+    p0 = [to_beta(*_fft_peaks(x, y, n_terms)) for y in ys]  # start 1: the FFT's largest bins
+    k = max(n_terms - 1, 1)
+    for y in ys:
+        # start 2: the Fourier fit with n - 1 harmonics written as sines (a harmonic is one sine with a
+        # phase; the mean goes to a slow term), so the sines can only improve on that Fourier form
+        fo = fit_fourier(t, y, n_terms=k, max_omega=om)
+        coef, w = np.asarray(fo.params[:-1]), fo.params[-1]
+        ca, sa = coef[1:k + 1], coef[k + 1:]
+        amp = np.concatenate([[coef[0]], np.hypot(ca, sa)])[:n_terms]
+        ws = np.concatenate([[np.pi / (8 * span)], w * np.arange(1, k + 1)])[:n_terms]
+        ph = np.concatenate([[np.pi / 2], np.arctan2(ca, sa)])[:n_terms]
+        p0.append(to_beta(amp, ws, ph))
+    b = ys.shape[0]
+    y2 = np.concatenate([ys, ys])
+    scale = np.maximum(np.abs(y2).max(axis=1, keepdims=True), 1e-9)
+
     def model(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         f, j = _sines_batch(x, q, om)
         return f / scale, j / scale[:, :, None]
 
-    p = _batched_lm(model, np.stack(p0), ys / scale, n_iter=MAX_NFEV)
+    both = _batched_lm(model, np.stack(p0), y2 / scale, n_iter=MAX_NFEV)
+    sse = (((model(both)[0] - y2 / scale) * scale) ** 2).sum(axis=1)
+    p = np.where((sse[:b] <= sse[b:])[:, None], both[:b], both[b:])
     out = []
     for row, y in zip(p, ys, strict=True):
         a, beta, c = row[0::3], row[1::3], row[2::3]

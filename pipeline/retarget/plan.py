@@ -161,6 +161,7 @@ class Sample:
     frame: pd.DataFrame
     meta: dict[str, Any]
     warnings: list[str]
+    smoothed: np.ndarray | None = None  # (N, 12) the smoothed, unfitted joint angles (for benchmarks)
 
 
 @dataclass
@@ -444,7 +445,7 @@ def retarget(
         "control_rate_hz": cfg.control_rate_hz,
         "pelvis": {"orientation": "upright (identity)", "stand_z_m": stand_z},
     }
-    return Sample(frame, meta, warnings)
+    return Sample(frame, meta, warnings, q_smooth)
 
 
 # --------------------------------------------------------------------------------------------------------
