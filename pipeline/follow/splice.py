@@ -1,0 +1,255 @@
+"""Library samples as gait cycles, the splice point and the transition between samples (PAPER.md 5.3).
+
+- :func:`prepare_track` turns one library sample (its ``samples.parquet`` rows: joints, ``phase``,
+  ``support``) into a :class:`Track`: its double-support (DS) instants, one steady gait cycle starting at
+  a DS instant (the right foot's landing) made C1-periodic, and the base travel of every row from the
+  forward kinematics and the support column (:func:`odometry`).
+- :func:`find_splice`: the splice point is the pair of instants (one in the current DS window of the
+  robot's present trajectory, one in the new sample's matching DS window) of smallest Q_c
+  (pipeline.similarity.q_c, weights and normalisation of ``[similarity]``).
+- :func:`transition`: the new sample's rows from its splice instant on, plus an offset that starts at the
+  posture and velocity difference and decays to zero by the new sample's next landing along a quintic
+  (zero acceleration at both ends): angles and velocities are continuous at both ends and the new
+  sample's gait shape is kept in between.
+- :func:`check_transition`: inside the joint angle limits and ``velocity_safety`` x the velocity limits,
+  and balance re-checked: the multi-body ZMP of the spliced rows (in the stance foot's frame) inside the
+  support polygon of the feet in contact by ``min_zmp_margin_m``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from pipeline import similarity
+from pipeline.retarget import balance
+from pipeline.robot import kinematics as kin
+from pipeline.robot.model import JOINT_TYPES, ROLES, RobotModel
+
+Array = NDArray[np.float64]
+
+
+# --------------------------------------------------------------------------------------------- tracks
+def odometry(model: RobotModel, q: Array, support: NDArray[np.str_]) -> Array:
+    """Forward base position x [m] (N,) of a joint trajectory walked on flat ground without slip.
+
+    The feet in contact (``support``: ``double``, ``left``, ``right``) stay where they are in the world;
+    the base is placed from the foot that has been in contact longest; a swinging foot is carried with the
+    base. Starts at 0.
+    """
+    soles = kin.sole_poses(model, q)
+    sx = {s: soles[s].pos[:, 0] for s in "lr"}
+    contact_l = np.isin(support, ("left", "double"))
+    contact_r = np.isin(support, ("right", "double"))
+    base = np.zeros(len(q))
+    foot_w = {"l": float(sx["l"][0]), "r": float(sx["r"][0])}
+    since = {"l": 0, "r": 0}
+    for i in range(len(q)):
+        c = {"l": bool(contact_l[i]), "r": bool(contact_r[i])}
+        for s in "lr":
+            if not c[s]:
+                since[s] = i + 1
+        on = [s for s in "lr" if c[s]] or ["l", "r"]
+        anchor = min(on, key=lambda s: since[s])
+        base[i] = foot_w[anchor] - sx[anchor][i]
+        for s in "lr":
+            if not c[s]:
+                foot_w[s] = base[i] + float(sx[s][i])
+    return base
+
+
+def _runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    m = np.r_[False, np.asarray(mask, bool), False].astype(np.int8)
+    d = np.diff(m)
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
+
+
+@dataclass(frozen=True)
+class Track:
+    """A library sample ready for following. Indices are rows of the sample (``rate_hz``)."""
+
+    sample_id: str
+    rate_hz: float
+    q: Array                 # (N, 12) joint angles [rad], robot role order
+    qd: Array                # (N, 12) joint velocities [rad/s]
+    support: NDArray[np.str_]
+    phase: NDArray[np.str_]
+    base_x: Array            # (N,) odometry [m]
+    ds: tuple[tuple[int, int, str], ...]   # DS windows (start, end, side that just landed), start > 0
+    cycle_start: int         # the steady cycle: rows [cycle_start, cycle_end), starts at a right landing
+    cycle_end: int
+    cycle_q: Array           # (n, 12) the cycle made C1-periodic
+    cycle_qd: Array
+    cycle_half: int          # row of the cycle (relative) where the left foot lands
+    cycle_ds: tuple[tuple[int, int], ...]  # the cycle's two DS windows (relative): right landing, left landing
+    cycle_advance_m: float   # base travel over one cycle
+    speed_mps: float         # cycle_advance_m / cycle duration
+
+    @property
+    def cycle_len(self) -> int:
+        return self.cycle_end - self.cycle_start
+
+
+def prepare_track(sample_id: str, rows: pd.DataFrame, model: RobotModel) -> Track:
+    """A :class:`Track` of one sample's library rows (``time_s``, joint columns, ``phase``, ``support``).
+
+    The cycle: of the steady phase's right-landing DS instants, the consecutive pair whose joint angles
+    and velocities differ least (the most periodic cycle); what is left of the mismatch is removed by a
+    cubic Hermite offset that is zero (value and slope) at the cycle's start, so playing the lead-in and
+    then the cycle again and again is C1.
+
+    Raises:
+        ValueError: the sample has no complete steady cycle.
+    """
+    t = rows["time_s"].to_numpy(float)
+    rate = 1.0 / float(np.median(np.diff(t)))
+    q = rows[list(model.joint_names)].to_numpy(float)
+    qd = np.gradient(q, t, axis=0)
+    support = rows["support"].astype(str).to_numpy()
+    phase = rows["phase"].astype(str).to_numpy()
+    ds = []
+    for a, b in _runs(support == "double"):
+        if a == 0:
+            continue
+        before = support[a - 1]
+        ds.append((a, b, "r" if before == "left" else "l"))
+    steady_r = [a for a, _b, s in ds if s == "r" and phase[a] == "steady"]
+    if len(steady_r) < 2:
+        raise ValueError(f"sample {sample_id}: fewer than two right landings in its steady phase (no full cycle)")
+    vel_scale = np.maximum(np.abs(qd).max(axis=0), 1e-3)
+    best, best_cost = (steady_r[0], steady_r[1]), np.inf
+    for a, b in zip(steady_r[:-1], steady_r[1:], strict=True):
+        cost = float(np.sum(np.abs(q[b] - q[a])) + np.sum(np.abs(qd[b] - qd[a]) / vel_scale) * 0.01)
+        if cost < best_cost:
+            best, best_cost = (a, b), cost
+    c0, c1 = best
+    n = c1 - c0
+    u = np.arange(n) / n
+    dq, dqd = q[c1] - q[c0], qd[c1] - qd[c0]
+    period = n / rate
+    # cubic Hermite: 0 (value, slope) at u = 0, (dq, dqd) at u = 1
+    off = np.outer(3 * u**2 - 2 * u**3, dq) + np.outer(u**3 - u**2, dqd * period)
+    offd = (np.outer(6 * u - 6 * u**2, dq) + np.outer(3 * u**2 - 2 * u, dqd * period)) / period
+    cq, cqd = q[c0:c1] - off, qd[c0:c1] - offd
+    cycle_ds = []
+    half = None
+    for a, b, s in ds:
+        if c0 <= a < c1:
+            cycle_ds.append((a - c0, min(b, c1) - c0))
+            if s == "l" and half is None:
+                half = a - c0
+    if half is None:
+        raise ValueError(f"sample {sample_id}: no left landing inside its steady cycle")
+    base_x = odometry(model, q, support)
+    adv = float(base_x[c1] - base_x[c0])
+    return Track(sample_id, rate, q, qd, support, phase, base_x, tuple(ds), c0, c1, cq, cqd, half,
+                 tuple(cycle_ds), adv, adv / period)
+
+
+# --------------------------------------------------------------------------------------------- splice
+def qc_weights(weights_by_type: tuple[float, ...]) -> Array:
+    """(12,) w_ci per joint in role order from the six per-type weights of ``[similarity]``."""
+    by = dict(zip(JOINT_TYPES, weights_by_type, strict=True))
+    return np.array([by[r.rsplit("_", 1)[0]] for r in ROLES])
+
+
+def find_splice(q_old: Array, q_new: Array, *, weights: Array, joint_range: Array, normalise: str = "range",
+                step: int = 1, top: int = 5) -> list[tuple[int, int, float]]:
+    """The ``top`` splice pairs (i old, j new, Q_c) of smallest Q_c, best first.
+
+    Args:
+        q_old: (A, 12) the candidate instants of the present trajectory (its DS window).
+        q_new: (B, 12) the candidate instants of the new sample (its matching DS window).
+        step: search every ``step``-th row of both.
+    """
+    ia = np.arange(0, len(q_old), step)
+    ib = np.arange(0, len(q_new), step)
+    diff = q_old[ia][:, None, :] - q_new[ib][None, :, :]
+    qc = similarity.q_c(diff.reshape(-1, diff.shape[-1]) + 0.0, np.zeros(diff.shape[-1]), weights=weights,
+                        joint_range=joint_range, normalise="range") if normalise == "range" else \
+        similarity.q_c(np.repeat(q_old[ia], len(ib), axis=0), np.tile(q_new[ib], (len(ia), 1)), weights=weights,
+                       normalise=normalise)
+    order = np.argsort(qc, kind="stable")[:top]
+    return [(int(ia[k // len(ib)]), int(ib[k % len(ib)]), float(qc[k])) for k in order]
+
+
+def quintic_offset(dq: Array, dqd: Array, n: int, rate_hz: float) -> tuple[Array, Array]:
+    """(n, m) offset and its rate decaying from (dq, dqd) to 0 with zero acceleration at both ends."""
+    dur = n / rate_hz
+    u = np.arange(n) / n
+    h0 = 1 - 10 * u**3 + 15 * u**4 - 6 * u**5
+    h1 = u - 6 * u**3 + 8 * u**4 - 3 * u**5
+    h0d = (-30 * u**2 + 60 * u**3 - 30 * u**4) / dur
+    h1d = (1 - 18 * u**2 + 32 * u**3 - 15 * u**4) / dur
+    return np.outer(h0, dq) + np.outer(h1, dqd * dur), np.outer(h0d, dq) + np.outer(h1d, dqd * dur)
+
+
+def transition(q0: Array, qd0: Array, q_new: Array, qd_new: Array, rate_hz: float) -> tuple[Array, Array]:
+    """Rows (n, 12) from the present state (q0, qd0) onto the new rows ``q_new`` (n, 12): continuous angles and
+    velocities at both ends (PAPER.md 5.3: the transition planned as a trajectory, new angles between)."""
+    off, offd = quintic_offset(q0 - q_new[0], qd0 - qd_new[0], len(q_new), rate_hz)
+    return q_new + off, qd_new + offd
+
+
+@dataclass(frozen=True)
+class TransitionCheck:
+    ok: bool
+    reason: str
+    max_jump_deg: float       # largest |q_old - q_new| at the splice (what the transition absorbs)
+    max_velocity_ratio: float  # largest |qdot| / limit over the transition
+    min_zmp_margin_m: float
+
+
+def check_transition(model: RobotModel, q: Array, qd: Array, support: NDArray[np.str_], jump: Array, *,
+                     rate_hz: float, velocity_safety: float, min_zmp_margin_m: float,
+                     stance: str) -> TransitionCheck:
+    """Joint angle and velocity limits, and the multi-body ZMP margin of the transition rows (PAPER.md 5.3).
+
+    Args:
+        q, qd: (n, 12) the transition rows; support: (n,) their support labels.
+        jump: (12,) the posture difference at the splice [rad].
+        stance: the foot on the ground throughout ("l" / "r"): the frame the ZMP is computed in.
+    """
+    tol = 1e-6
+    jump_deg = float(np.degrees(np.max(np.abs(jump))))
+    over = (q < model.lower - tol) | (q > model.upper + tol)
+    ratio = float(np.max(np.abs(qd) / model.velocity))
+    if over.any():
+        j = int(np.flatnonzero(over.any(axis=0))[0])
+        return TransitionCheck(False, f"{ROLES[j]} leaves its angle limits", jump_deg, ratio, float("nan"))
+    if ratio > velocity_safety:
+        return TransitionCheck(False, f"velocity {ratio:.2f} x limit > {velocity_safety:g}", jump_deg, ratio,
+                               float("nan"))
+    margin = zmp_margin(model, q, support, rate_hz=rate_hz, stance=stance)
+    if margin < min_zmp_margin_m:
+        return TransitionCheck(False, f"ZMP margin {margin * 1000:.1f} mm < {min_zmp_margin_m * 1000:g} mm",
+                               jump_deg, ratio, margin)
+    return TransitionCheck(True, "ok", jump_deg, ratio, margin)
+
+
+def zmp_margin(model: RobotModel, q: Array, support: NDArray[np.str_], *, rate_hz: float, stance: str,
+               edge_s: float = 0.02) -> float:
+    """Smallest margin [m] of the multi-body ZMP of rows ``q`` to the support polygon, in the frame of the
+    ``stance`` sole (held fixed on the ground); the first and last ``edge_s`` are left out (the numerical
+    second derivative needs neighbours)."""
+    n = len(q)
+    if n < 8:
+        return float("inf")
+    t = np.arange(n) / rate_hz
+    soles = kin.sole_poses(model, q)
+    ref = soles[stance].pos
+    frames = kin.link_transforms(model, q)
+    coms = np.stack([lk.com_m for lk in model.links])
+    link_com = np.einsum("nlij,lj->nli", frames[..., :3, :3], coms) + frames[..., :3, 3] - ref[:, None, :]
+    masses = np.array([lk.mass_kg for lk in model.links])
+    zmp = balance.multibody_zmp(t, link_com, masses)
+    rel = {s: kin.Pose(soles[s].pos - ref, soles[s].rot) for s in "lr"}
+    contact = {"l": np.isin(support, ("left", "double")), "r": np.isin(support, ("right", "double"))}
+    m = balance.support_margins_of_soles(zmp, rel, contact, model.foot_length_m, model.foot_width_m)
+    k = max(1, int(edge_s * rate_hz))
+    inner = m[k:-k] if n > 2 * k + 1 else m
+    inner = inner[np.isfinite(inner)]
+    return float(inner.min()) if inner.size else float("inf")

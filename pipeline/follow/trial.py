@@ -1,0 +1,539 @@
+"""A simulated follow trial (PAPER.md 6.2): a person's capture streamed to the follower, the robot in PyBullet.
+
+:func:`run_follow` is the closed loop. Every 1 ms physics step:
+
+1. the person's frames up to the simulation time are pushed to the online extractor
+   (pipeline.follow.online) -- the follower never sees a frame of the future;
+2. when the robot's planned joint trajectory reaches its end (always a double-support instant: a landing)
+   the follower plans the next half gait cycle: once per cycle (at the right foot's landing) the PD law,
+   retrieval and hysteresis (pipeline.follow.controller); on a switch, the splice point and the quintic
+   transition (pipeline.follow.splice), re-checked against the limits and for balance, else the current
+   sample is kept; once the person has stopped, the stop: the decelerating part of the library sample and
+   the splice instant whose predicted travel (odometry) lands the robot nearest the set distance;
+3. the joint servos get the next target (angles and velocities), the same controller and contact model
+   as ``walklib verify`` (pipeline.verify: ``contact_parameters``, friction, position/velocity gains).
+
+The robot starts one cycle behind: it stands while the follower measures the person's first gait cycle
+(step length, period, speed; body features from the frames seen so far), then walks the retrieved
+sample's own squat and accelerating steps into its steady cycle. Following error = (person position -
+robot position) - set distance along +X (the walking direction after ingest), the robot's position
+being the simulated base link's real position, the person's the pelvis markers' centroid.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pipeline import verify
+from pipeline.follow import splice
+from pipeline.follow.controller import Decision, FollowConfig, FollowController
+from pipeline.follow.online import OnlineGait, PersonStep
+from pipeline.human.gait import GaitConfig
+from pipeline.robot.model import SIDES, RobotModel
+from pipeline.similarity import SimilarityConfig
+
+Array = np.ndarray
+
+
+@dataclass
+class FollowResult:
+    """What a follow trial produced: the log rows, the summary, the decisions and the events."""
+
+    log: pd.DataFrame
+    summary: dict[str, Any]
+    decisions: list[Decision] = field(default_factory=list)
+    events: list[tuple[float, str]] = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------------------------- sim
+class _Sim:
+    """The robot in its own PyBullet DIRECT client, set up as pipeline.verify.simulate does."""
+
+    def __init__(self, robot: RobotModel, vcfg: verify.VerifyConfig, friction: float, q0: Array,
+                 base_xy: tuple[float, float]) -> None:
+        import pybullet
+        from pybullet_utils.bullet_client import BulletClient
+
+        self.pb = pybullet
+        with verify._stdout_silenced():  # noqa: SLF001 - the DIRECT connect prints on fd 1
+            c = BulletClient(connection_mode=pybullet.DIRECT)
+        self.c = c
+        c.setGravity(0.0, 0.0, -verify.GRAVITY_MPS2)
+        c.setTimeStep(vcfg.time_step_s)
+        c.setPhysicsEngineParameter(numSolverIterations=vcfg.solver_iterations, deterministicOverlappingPairs=1)
+        self.plane = c.createMultiBody(0, c.createCollisionShape(pybullet.GEOM_PLANE))
+        c.changeDynamics(self.plane, -1, lateralFriction=1.0)
+        flags = pybullet.URDF_USE_INERTIA_FROM_FILE
+        if vcfg.self_collision:
+            flags |= pybullet.URDF_USE_SELF_COLLISION | pybullet.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
+        body = c.loadURDF(str(robot.urdf_path), [0.0, 0.0, 1.0], [0, 0, 0, 1], flags=flags)
+        self.body = body
+        link_index = {c.getJointInfo(body, i)[12].decode(): i for i in range(c.getNumJoints(body))}
+        link_index[robot.base_link] = -1
+        joint_index = {c.getJointInfo(body, i)[1].decode(): i for i in range(c.getNumJoints(body))}
+        self.jidx = [joint_index[n] for n in robot.joint_names]
+        if vcfg.self_collision:
+            for a, b in (robot.contact.get("self_collision_exclude") or []):
+                if a in link_index and b in link_index:
+                    c.setCollisionFilterPair(body, body, link_index[a], link_index[b], 0)
+        cp = verify.contact_parameters(vcfg, robot.total_mass_kg)
+        feet = verify._foot_links(robot)  # noqa: SLF001 - the same feet as verify
+        self.foot_links = {link_index[n] for s in SIDES for n in feet[s]}
+        for i in self.foot_links:
+            c.changeDynamics(body, i, lateralFriction=friction, contactStiffness=cp.stiffness_n_per_m,
+                             contactDamping=cp.damping_n_s_per_m, frictionAnchor=int(vcfg.friction_anchor))
+        for i, qv in zip(self.jidx, q0, strict=True):
+            c.resetJointState(body, i, float(qv), 0.0)
+        sole_idx = {s: link_index[robot.legs[s].sole_link] for s in SIDES}
+        sole_off = {s: np.asarray(robot.legs[s].sole_link_offset_m) for s in SIDES}
+        soles = []
+        for s in SIDES:
+            ls = c.getLinkState(body, sole_idx[s], computeForwardKinematics=True)
+            rot = np.array(c.getMatrixFromQuaternion(ls[5])).reshape(3, 3)
+            soles.append(np.array(ls[4]) + rot @ sole_off[s])
+        inertial0 = np.array(c.getBasePositionAndOrientation(body)[0])
+        # the base link frame is the inertial frame less its local offset (orientation is identity here)
+        self.inertial_offset = np.array(c.getDynamicsInfo(body, -1)[3])
+        link0 = inertial0 - self.inertial_offset
+        mid = (soles[0] + soles[1]) / 2.0
+        z0 = min(soles[0][2], soles[1][2])
+        # the base (link frame) over base_xy, soles on the floor
+        shift = np.array([base_xy[0] - link0[0], base_xy[1] - link0[1], -z0])
+        del mid
+        base0 = inertial0 + shift
+        c.resetBasePositionAndOrientation(body, base0.tolist(), [0, 0, 0, 1])
+        self.base_h0 = float(base0[2])
+        self.forces = [float(e) for e in robot.effort]
+        self.kp = [vcfg.position_gain] * len(self.jidx)
+        self.kd = [vcfg.velocity_gain] * len(self.jidx)
+        self.vcfg = vcfg
+
+    def step(self, q: list[float], qd: list[float]) -> None:
+        self.c.setJointMotorControlArray(self.body, self.jidx, self.pb.POSITION_CONTROL, targetPositions=q,
+                                         targetVelocities=qd, forces=self.forces, positionGains=self.kp,
+                                         velocityGains=self.kd)
+        self.c.stepSimulation()
+
+    def base(self) -> tuple[Array, float, float]:
+        """(base link position (3,), tilt [deg], inertial height [m])."""
+        pos, orn = self.c.getBasePositionAndOrientation(self.body)
+        rot = np.array(self.c.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, rot[2, 2]))))
+        return np.asarray(pos) - rot @ self.inertial_offset, tilt, float(pos[2])
+
+    def joints(self) -> tuple[Array, Array]:
+        st = self.c.getJointStates(self.body, self.jidx)
+        return np.array([s[0] for s in st]), np.array([s[1] for s in st])
+
+    def other_contact(self) -> bool:
+        """A link other than a foot touches the ground (a fall)."""
+        for cp in self.c.getContactPoints(bodyA=self.body, bodyB=self.plane):
+            if cp[3] not in self.foot_links and cp[9] > 0.0:
+                return True
+        return False
+
+    def close(self) -> None:
+        self.c.disconnect()
+
+
+# --------------------------------------------------------------------------------------------- plan
+class _Plan:
+    """The robot's joint trajectory, appended half a cycle at a time; ``k`` rows have been executed."""
+
+    def __init__(self, q0: Array) -> None:
+        self.q: list[Array] = [q0[None, :]]
+        self.qd: list[Array] = [np.zeros((1, len(q0)))]
+        self.flat_q: Array = q0[None, :]
+        self.flat_qd: Array = np.zeros((1, len(q0)))
+        self.dirty = False
+
+    def append(self, q: Array, qd: Array) -> None:
+        self.q.append(np.asarray(q, float))
+        self.qd.append(np.asarray(qd, float))
+        self.dirty = True
+
+    def rows(self) -> tuple[Array, Array]:
+        if self.dirty:
+            self.flat_q = np.concatenate(self.q)
+            self.flat_qd = np.concatenate(self.qd)
+            self.q, self.qd = [self.flat_q], [self.flat_qd]
+            self.dirty = False
+        return self.flat_q, self.flat_qd
+
+    def __len__(self) -> int:
+        return sum(len(b) for b in self.q)
+
+
+# --------------------------------------------------------------------------------------------- helpers
+def person_stream(frame: pd.DataFrame, markers: list[str]) -> tuple[Array, Array]:
+    """(times (F,) [s], rows (F, M, 3) [m]) of an ingested/tracks frame for :class:`OnlineGait`."""
+    t = frame["time_s"].to_numpy(float)
+    rows = np.stack([frame[[f"{m}_x", f"{m}_y", f"{m}_z"]].to_numpy(float) for m in markers], axis=1)
+    return t, rows
+
+
+def _settling_time(t: Array, err: Array, t_from: float, band: float) -> float | None:
+    """Seconds from ``t_from`` until |err| stays within ``band`` to the end (None: never)."""
+    sel = t >= t_from
+    if not sel.any():
+        return None
+    ts, es = t[sel], np.abs(err[sel])
+    out = np.flatnonzero(~(es <= band))
+    if out.size == 0:
+        return 0.0
+    if out[-1] == len(es) - 1:
+        return None
+    return float(ts[out[-1] + 1] - t_from)
+
+
+# --------------------------------------------------------------------------------------------- loop
+def run_follow(
+    person: pd.DataFrame,
+    person_meta: Mapping[str, Any],
+    tracks: Mapping[str, splice.Track],
+    index: pd.DataFrame,
+    robot: RobotModel,
+    *,
+    cfg: FollowConfig,
+    vcfg: verify.VerifyConfig,
+    scfg: SimilarityConfig,
+    gait_cfg: GaitConfig,
+    weights: tuple[float, float, float],
+    tie_tolerance: float,
+    body: Mapping[str, float] | None = None,
+    body_fn: Any = None,
+    max_duration_s: float | None = None,
+) -> FollowResult:
+    """Simulate the robot following the person of ``person`` (ingested marker tracks, world frame, +X forward).
+
+    Args:
+        person: the person's marker tracks (``time_s``, ``<marker>_x/_y/_z`` [m]).
+        person_meta: their metadata (``rate_hz``, ``markers``).
+        tracks: prepared library samples by id (:func:`pipeline.follow.splice.prepare_track`).
+        index: the library index rows of those samples.
+        robot: the robot of the library.
+        cfg, vcfg, scfg, gait_cfg: ``[follow]``, ``[verify]``, ``[similarity]``, ``[kinematics.gait]``.
+        weights, tie_tolerance: S_ret weights and tie tolerance of ``[library]``.
+        body: the person's body features if known in advance; else ``body_fn(frames_so_far)`` is called once
+            after the first gait cycle (it sees only the past) and may return {}.
+        max_duration_s: stop the simulation here (tests); default: the person's capture plus what the robot
+            needs to stop and stand.
+    """
+    idx = index[index["sample_id"].isin(list(tracks))].reset_index(drop=True)
+    ctrl = FollowController(idx, cfg, weights=weights, tie_tolerance=tie_tolerance)
+    dt = vcfg.time_step_s
+    for tr in tracks.values():
+        if abs(tr.rate_hz * dt - 1.0) > 0.01:
+            raise ValueError(f"sample {tr.sample_id} has {tr.rate_hz:g} rows/s; the simulation steps at {1 / dt:g} Hz")
+    markers = list(person_meta.get("markers") or [c[:-2] for c in person.columns if c.endswith("_x")])
+    t_p, rows_p = person_stream(person, markers)
+    rate_p = float(person_meta.get("rate_hz") or 1.0 / np.median(np.diff(t_p)))
+    online = OnlineGait(markers, rate_p, gait_cfg)
+    w_qc = splice.qc_weights(scfg.qc_weights)
+    jrange = robot.upper - robot.lower
+    # the standing pose: the sample of median speed (the robot knows nothing of the person yet)
+    ids_by_speed = sorted(tracks, key=lambda k: (tracks[k].speed_mps, k))
+    stand_track = tracks[ids_by_speed[len(ids_by_speed) // 2]]
+    q_stand = stand_track.q[0].copy()
+    # place the robot set_distance_m behind the person's first pelvis position
+    first = next(i for i in range(len(t_p)) if np.isfinite(rows_p[i, online._pelvis_idx, 0]).any())  # noqa: SLF001
+    x_p0 = float(np.nanmean(rows_p[first, online._pelvis_idx, 0]))  # noqa: SLF001
+    y_p0 = float(np.nanmean(rows_p[first, online._pelvis_idx, 1]))  # noqa: SLF001
+    sim = _Sim(robot, vcfg, cfg.friction, q_stand, (x_p0 - cfg.set_distance_m, y_p0))
+    plan = _Plan(q_stand)
+    events: list[tuple[float, str]] = []
+    decisions: list[Decision] = []
+    transitions: list[splice.TransitionCheck] = []
+    n_rejected = 0
+    t_end_person = float(t_p[-1])
+    limit_s = max_duration_s if max_duration_s is not None else t_end_person + 120.0
+    n_steps = int(limit_s / dt)
+    log_every = max(1, round(1.0 / (cfg.log_rate_hz * dt)))
+    log_rows: list[tuple[float, float, float, float, str, str]] = []
+    pending_events: list[str] = []
+
+    mode = "wait"   # wait -> lead -> walk -> final -> done
+    current: splice.Track | None = None
+    boundary = "r"  # the kind of landing the plan ends at
+    d_ref = cfg.set_distance_m
+    follow_start: float | None = None
+    stop_time: float | None = None
+    stop_target: float | None = None
+    still_since: float | None = None
+    person_body: dict[str, float] = dict(body or {})
+    body_done = body is not None
+    last_dec: tuple[float, float] | None = None
+    final_end: float | None = None
+    fell_reason: str | None = None
+    j_p = 0
+    robot_x = float("nan")
+    q_plan, qd_plan = plan.rows()
+
+    def event(t: float, text: str) -> None:
+        events.append((t, text))
+        pending_events.append(text)
+
+    def error_now(t: float) -> float:
+        return (online.position_m - robot_x) - d_ref
+
+    def scale_step(length: float) -> float:
+        """The person's step length in the library's (robot-sized) terms, when target_scale = robot."""
+        leg = person_body.get("leg_length_m")
+        if cfg.target_scale == "robot" and leg and np.isfinite(leg) and leg > 0:
+            return length * robot.legs["l"].leg_length_m / leg
+        return length
+
+    def switch_rows(cur: splice.Track, new: splice.Track, t: float) -> tuple[Array, Array] | None:
+        """Rows from the present right-landing boundary to the new sample's left landing, or None."""
+        a0, a1 = cur.cycle_ds[0]
+        b0, b1 = new.cycle_ds[0]
+        step = max(1, int(round(cfg.splice_step_s / dt)))
+        cands = splice.find_splice(cur.cycle_q[a0:a1], new.cycle_q[b0:b1], weights=w_qc, joint_range=jrange,
+                                   normalise=scfg.qc_normalise, step=step)
+        nonlocal n_rejected
+        last = "no candidate"
+        for i, j, _qc in cands:
+            i0, j0 = a0 + i, b0 + j
+            tq, tqd = splice.transition(cur.cycle_q[i0], cur.cycle_qd[i0], new.cycle_q[j0:new.cycle_half],
+                                        new.cycle_qd[j0:new.cycle_half], new.rate_hz)
+            chk = splice.check_transition(robot, tq, tqd, new.support[new.cycle_start + j0:new.cycle_start +
+                                                                       new.cycle_half],
+                                          cur.cycle_q[i0] - new.cycle_q[j0], rate_hz=new.rate_hz,
+                                          velocity_safety=cfg.velocity_safety,
+                                          min_zmp_margin_m=cfg.min_zmp_margin_m, stance="r")
+            if chk.ok:
+                transitions.append(chk)
+                return (np.concatenate([cur.cycle_q[:i0], tq]), np.concatenate([cur.cycle_qd[:i0], tqd]))
+            last = chk.reason
+        n_rejected += 1
+        event(t, f"switch to {new.sample_id} rejected: {last}")
+        return None
+
+    def stop_rows(cur: splice.Track, side: str, t: float) -> tuple[Array, Array, str] | None:
+        """Rows that splice into a library sample's decelerating steps and stand the robot up where the
+        predicted travel (odometry) is nearest the remaining distance; None = walk on half a cycle."""
+        assert stop_target is not None
+        remaining = stop_target - robot_x
+        win = cur.cycle_ds[0] if side == "r" else cur.cycle_ds[1]
+        half_adv = float(cur.base_x[cur.cycle_start + cur.cycle_half] - cur.base_x[cur.cycle_start]) \
+            if side == "r" else cur.cycle_advance_m - float(cur.base_x[cur.cycle_start + cur.cycle_half]
+                                                              - cur.base_x[cur.cycle_start])
+        options = []
+        for tr in tracks.values():
+            for a, b, s in tr.ds:
+                if s != side or tr.phase[a] not in ("steady", "decelerate") or a < tr.cycle_start:
+                    continue
+                options.append((float(tr.base_x[-1] - tr.base_x[a]), tr, a, b))
+        if not options:
+            return None
+        travel = np.array([o[0] for o in options])
+        now = float(np.min(np.abs(remaining - travel)))
+        later = float(np.min(np.abs(remaining - half_adv - travel)))
+        if later < now and remaining - half_adv > float(travel.min()) - 0.02:
+            return None
+        order = np.argsort(np.abs(remaining - travel))
+        step = max(1, int(round(cfg.splice_step_s / dt)))
+        for k in order[:6]:
+            _trv, tr, a, b = options[int(k)]
+            nxt = [d for d in tr.ds if d[0] > a]
+            end = nxt[0][0] if nxt else len(tr.q)
+            cands = splice.find_splice(cur.cycle_q[win[0]:win[1]], tr.q[a:b], weights=w_qc, joint_range=jrange,
+                                       normalise=scfg.qc_normalise, step=step, top=3)
+            for i, j, _qc in cands:
+                i0, j0 = win[0] + i, a + j
+                tq, tqd = splice.transition(cur.cycle_q[i0], cur.cycle_qd[i0], tr.q[j0:end], tr.qd[j0:end],
+                                            tr.rate_hz)
+                chk = splice.check_transition(robot, tq, tqd, tr.support[j0:end], cur.cycle_q[i0] - tr.q[j0],
+                                              rate_hz=tr.rate_hz, velocity_safety=cfg.velocity_safety,
+                                              min_zmp_margin_m=cfg.min_zmp_margin_m, stance=side)
+                if not chk.ok:
+                    continue
+                transitions.append(chk)
+                q_rows = np.concatenate([cur.cycle_q[win[0]:i0], tq, tr.q[end:]])
+                qd_rows = np.concatenate([cur.cycle_qd[win[0]:i0], tqd, tr.qd[end:]])
+                pred = float(cur.base_x[cur.cycle_start + i0] - cur.base_x[cur.cycle_start + win[0]]) \
+                    + float(tr.base_x[-1] - tr.base_x[j0])
+                event(t, f"stop: decelerate with {tr.sample_id} (predicted travel {pred * 1000:.0f} mm of "
+                         f"{remaining * 1000:.0f} mm remaining)")
+                return q_rows, qd_rows, tr.sample_id
+        return None
+
+    try:
+        for k in range(n_steps):
+            t = (k + 1) * dt
+            # 1. the person's frames up to now
+            while j_p < len(t_p) and t_p[j_p] <= t:
+                online.push(float(t_p[j_p]), rows_p[j_p])
+                j_p += 1
+            # the person's stop: no foot in the air, pelvis still, for stop_hold_s
+            if stop_time is None and online.steps and mode in ("walk", "final"):
+                if j_p >= len(t_p):
+                    stop_time, stop_target = t, online.position_m - d_ref
+                    event(t, "capture ended: the person is taken as stopped")
+                elif online.walking() or not (abs(online.speed_now_mps) < cfg.stop_speed_mps):
+                    still_since = None
+                else:
+                    still_since = t if still_since is None else still_since
+                    if t - still_since >= cfg.stop_hold_s:
+                        stop_time, stop_target = t, online.position_m - d_ref
+                        event(t, "person stopped")
+            # 2. plan more when the executed rows reach the plan's end
+            if k >= len(q_plan) - 1:
+                if mode == "wait":
+                    step_p: PersonStep | None = online.last_step
+                    if step_p is not None:
+                        if not body_done:
+                            body_done = True
+                            if body_fn is not None:
+                                person_body = dict(body_fn(person.iloc[:j_p]) or {})
+                        dec = ctrl.decide(t, person_step_length_m=scale_step(step_p.step_length_m),
+                                          person_speed_mps=step_p.speed_mps, error_m=0.0, error_rate_mps=0.0,
+                                          current_id=None, body=person_body)
+                        decisions.append(dec)
+                        current = tracks[dec.chosen_id]
+                        n_blend = int(cfg.stand_blend_s / dt)
+                        q_now = q_plan[-1]
+                        tq, tqd = splice.transition(q_now, np.zeros_like(q_now),
+                                                    np.repeat(current.q[:1], n_blend, axis=0),
+                                                    np.zeros((n_blend, len(q_now))), 1.0 / dt)
+                        plan.append(tq, tqd)
+                        plan.append(current.q[:current.cycle_start], current.qd[:current.cycle_start])
+                        mode, boundary = "lead", "r"
+                        event(t, f"first cycle measured; start with {current.sample_id}")
+                    else:
+                        plan.append(q_plan[-1:], np.zeros((1, q_plan.shape[1])))
+                elif mode in ("lead", "walk"):
+                    assert current is not None
+                    if mode == "lead":
+                        mode = "walk"
+                        follow_start = t
+                        if cfg.distance_mode == "at_start":
+                            d_ref = online.position_m - robot_x
+                        event(t, f"following starts (set distance {d_ref * 1000:.0f} mm)")
+                    planned = False
+                    if stop_time is not None:
+                        res = stop_rows(current, boundary, t)
+                        if res is not None:
+                            plan.append(res[0], res[1])
+                            current = tracks[res[2]]
+                            mode = "final"
+                            planned = True
+                    if not planned and boundary == "r" and stop_time is None:
+                        e = error_now(t)
+                        edot = 0.0 if last_dec is None else (e - last_dec[1]) / max(t - last_dec[0], dt)
+                        last_dec = (t, e)
+                        step_p = online.last_step
+                        assert step_p is not None
+                        dec = ctrl.decide(t, person_step_length_m=scale_step(step_p.step_length_m),
+                                          person_speed_mps=step_p.speed_mps,
+                                          error_m=e, error_rate_mps=edot, current_id=current.sample_id,
+                                          body=person_body)
+                        decisions.append(dec)
+                        if dec.saturated:
+                            pending_events.append("saturated")
+                        rows = None
+                        if dec.switch and dec.chosen_id != current.sample_id:
+                            rows = switch_rows(current, tracks[dec.chosen_id], t)
+                            if rows is not None:
+                                event(t, f"switch {current.sample_id} -> {dec.chosen_id}")
+                                current = tracks[dec.chosen_id]
+                                plan.append(*rows)
+                                planned = True
+                        if not planned:
+                            plan.append(current.cycle_q[:current.cycle_half], current.cycle_qd[:current.cycle_half])
+                        boundary = "l"
+                    elif not planned and boundary == "r":  # the person has stopped: walk on to the best stop
+                        plan.append(current.cycle_q[:current.cycle_half], current.cycle_qd[:current.cycle_half])
+                        boundary = "l"
+                    elif not planned:
+                        plan.append(current.cycle_q[current.cycle_half:], current.cycle_qd[current.cycle_half:])
+                        boundary = "r"
+                elif mode == "final":
+                    if final_end is None:
+                        final_end = t
+                        event(t, "robot stands")
+                    plan.append(q_plan[-1:], np.zeros((1, q_plan.shape[1])))
+                    if t - final_end >= cfg.tail_s:
+                        break
+                q_plan, qd_plan = plan.rows()
+            # 3. one physics step
+            sim.step(q_plan[k + 1].tolist(), qd_plan[k + 1].tolist())
+            if (k + 1) % log_every == 0 or pending_events:
+                pos, tilt, h = sim.base()
+                robot_x = float(pos[0])
+                if tilt > vcfg.fall_trunk_tilt_deg:
+                    fell_reason = f"trunk tilt {tilt:.1f} deg > {vcfg.fall_trunk_tilt_deg:g} deg"
+                elif h < vcfg.fall_base_height_ratio * sim.base_h0:
+                    fell_reason = f"base height {h:.3f} m below {vcfg.fall_base_height_ratio:g} x start"
+                elif sim.other_contact():
+                    fell_reason = "a link other than a foot touched the ground"
+                err = error_now(t) if mode in ("walk", "final") else float("nan")
+                log_rows.append((t, online.position_m, robot_x, err * 1000.0,
+                                 current.sample_id if current is not None else "", "; ".join(pending_events)))
+                pending_events.clear()
+                if fell_reason is not None:
+                    events.append((t, f"fell: {fell_reason}"))
+                    break
+            elif (k + 1) % 10 == 0:
+                robot_x = float(sim.base()[0][0])
+    finally:
+        sim.close()
+
+    log = pd.DataFrame(log_rows, columns=["time_s", "person_x_m", "robot_x_m", "error_mm", "sample_id", "event"])
+    summary = summarise(log, decisions, transitions, events, cfg=cfg, follow_start=follow_start,
+                        stop_time=stop_time, final_end=final_end, fell_reason=fell_reason, d_ref=d_ref,
+                        n_rejected=n_rejected, ctrl=ctrl)
+    return FollowResult(log, summary, decisions, events)
+
+
+def summarise(log: pd.DataFrame, decisions: list[Decision], transitions: list[splice.TransitionCheck],
+              events: list[tuple[float, str]], *, cfg: FollowConfig, follow_start: float | None,
+              stop_time: float | None, final_end: float | None, fell_reason: str | None, d_ref: float,
+              n_rejected: int, ctrl: FollowController) -> dict[str, Any]:
+    """The summary.json keys of a follow trial (see the README's follow section)."""
+    t = log["time_s"].to_numpy(float)
+    e = log["error_mm"].to_numpy(float)
+    t_stop = stop_time if stop_time is not None else (t[-1] if t.size else 0.0)
+    fol = np.isfinite(e) & (t <= t_stop)
+    if follow_start is not None:
+        fol &= t >= follow_start
+    tail = np.isfinite(e) & (t >= (final_end if final_end is not None else t_stop))
+    final = float(np.mean(e[tail][-max(1, int(0.5 * cfg.log_rate_hz)):])) if tail.any() else None
+    switches = sum(1 for _t, s in events if s.startswith("switch ") and "rejected" not in s)
+    return {
+        "max_following_error_mm": float(np.max(np.abs(e[fol]))) if fol.any() else None,
+        "rms_following_error_mm": float(np.sqrt(np.mean(e[fol] ** 2))) if fol.any() else None,
+        "final_error_mm": final,
+        "settling_time_s": _settling_time(t[np.isfinite(e)], e[np.isfinite(e)], t_stop, cfg.final_band_mm)
+        if stop_time is not None else None,
+        "switches": switches,
+        "switches_rejected": n_rejected,
+        "fell": fell_reason is not None,
+        "fall_reason": fell_reason,
+        "largest_transition_jump_deg": max((c.max_jump_deg for c in transitions), default=0.0),
+        "largest_transition_velocity_ratio": max((c.max_velocity_ratio for c in transitions), default=0.0),
+        "smallest_transition_zmp_margin_mm": min((c.min_zmp_margin_m * 1000 for c in transitions), default=None),
+        "transitions_inside_limits": all(c.ok for c in transitions),
+        "saturated": any(d.saturated for d in decisions),
+        "saturated_decisions": sum(1 for d in decisions if d.saturated),
+        "n_decisions": len(decisions),
+        "library_speed_range_mps": list(ctrl.speed_range_mps),
+        "set_distance_m": d_ref,
+        "distance_mode": cfg.distance_mode,
+        "following_start_s": follow_start,
+        "person_stop_s": stop_time,
+        "robot_stand_s": final_end,
+        "simulated_s": float(t[-1]) if t.size else 0.0,
+        "decisions": [{"time_s": d.time_s, "person_speed_mps": d.person_speed_mps,
+                       "person_step_length_m": d.person_step_length_m, "error_mm": d.error_m * 1000,
+                       "target_speed_mps": d.target_speed_mps, "target_step_length_m": d.target_step_length_m,
+                       "target_period_s": d.target_period_s, "best": d.best_id, "s_ret": d.best_s_ret,
+                       "s_prev": d.s_prev, "chosen": d.chosen_id, "saturated": d.saturated} for d in decisions],
+        "events": [{"time_s": a, "event": b} for a, b in events],
+    }

@@ -1,0 +1,72 @@
+"""Tests of pipeline.follow.online: causal gait events and walking parameters against a synthetic walk's truth."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pipeline.capture import synth
+from pipeline.follow.online import OnlineGait
+
+MARKERS = ["asis_l", "asis_r", "psis_l", "psis_r", "heel_l", "heel_r", "toe_l", "toe_r"]
+
+
+@pytest.fixture(scope="module")
+def walk():  # type: ignore[no-untyped-def]
+    """A 1.75 m person at 0.3 m/s, 120 Hz, noise-free LEDs (world frame) and the generator's truth."""
+    cfg = dataclasses.replace(synth.SynthConfig(), speed_mps=0.3, rate_hz=120.0, steady_cycles=3)
+    motion = synth.simulate(cfg)
+    leds = synth.led_positions(motion, synth.led_offsets(motion.body, led_base_m=cfg.led_base_m))
+    rows = np.stack([leds[m] for m in MARKERS], axis=1)
+    truth = synth.truth_summary(motion, cfg, synth.led_offsets(motion.body, led_base_m=cfg.led_base_m), [])
+    return motion.time_s, rows, truth
+
+
+def _run(t, rows, **kw):  # type: ignore[no-untyped-def]
+    g = OnlineGait(MARKERS, 120.0, **kw)
+    for i in range(len(t)):
+        g.push(float(t[i]), rows[i])
+    return g
+
+
+def test_steady_steps_match_truth(walk) -> None:  # type: ignore[no-untyped-def]
+    """Steady step lengths within 5 mm and stride times within 1 % of the generator's truth."""
+    t, rows, truth = walk
+    g = _run(t, rows)
+    steady = [s for s in truth["steps"] if s.get("steady") and s.get("stride_time_s")]
+    assert len(g.steps) >= 4 and steady
+    for s in steady:
+        near = min(g.steps, key=lambda x: abs(x.lift_s - s["start_s"]))
+        assert abs(near.lift_s - s["start_s"]) < 0.3
+        assert near.step_length_m == pytest.approx(s["step_length_m"], abs=0.005)
+        assert near.stride_time_s == pytest.approx(s["stride_time_s"], rel=0.01)
+        assert near.speed_mps == pytest.approx(near.step_length_m / near.stride_time_s)
+
+
+def test_only_past_frames_are_used(walk) -> None:  # type: ignore[no-untyped-def]
+    """Cutting the stream never changes what was already measured: the extractor is causal."""
+    t, rows, _ = walk
+    full = _run(t, rows)
+    cut = int(0.6 * len(t))
+    part = _run(t[:cut], rows[:cut])
+    assert part.steps == [s for s in full.steps if s.next_lift_s <= t[cut - 1]]
+
+
+def test_gaps_hold_state_and_position_is_pelvis(walk) -> None:  # type: ignore[no-untyped-def]
+    """Frames with the shoe markers unseen are skipped; the position is the pelvis markers' mean x."""
+    t, rows, _ = walk
+    holed = rows.copy()
+    holed[200:206, 4:] = np.nan
+    g = _run(t, holed)
+    assert len(g.steps) >= 4
+    assert g.position_m == pytest.approx(float(np.mean(rows[-1, :4, 0])))
+
+
+def test_needs_shoe_and_pelvis_markers() -> None:
+    """A stream without shoe or without pelvis markers is refused with the reason."""
+    with pytest.raises(ValueError, match="shoe"):
+        OnlineGait(["asis_l"], 120.0)
+    with pytest.raises(ValueError, match="pelvis"):
+        OnlineGait(["heel_l", "toe_l"], 120.0)

@@ -1,0 +1,107 @@
+"""Tests of pipeline.follow.splice: odometry, Q_c splice search, the quintic transition and its checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.follow import splice
+from pipeline.robot import kinematics as kin
+from pipeline.robot.model import ROLES, load_robot
+
+
+@pytest.fixture(scope="module")
+def model():  # type: ignore[no-untyped-def]
+    return load_robot("gorobot2")
+
+
+def _step(model, n: int = 400):  # type: ignore[no-untyped-def]
+    """One right swing over a planted left foot: pelvis 0 -> 0.05 m, right sole -0.05 -> 0.15 m, then standing."""
+    u = np.linspace(0.0, 1.0, n)
+    s = 3 * u**2 - 2 * u**3
+    pel = np.column_stack([0.05 * s, np.zeros(n), np.full(n, 0.44)])
+    left = np.column_stack([np.zeros(n), np.full(n, 0.0625), np.zeros(n)])
+    right = np.column_stack([-0.05 + 0.2 * s, np.full(n, -0.0625), 0.02 * np.sin(np.pi * u)])
+    q = kin.legs_ik(model, left, right, pelvis_pos=pel)
+    hold = np.repeat(q[-1:], 100, axis=0)
+    support = np.array(["left"] * n + ["double"] * 100)
+    return np.vstack([q, hold]), support
+
+
+def test_odometry_recovers_base_travel(model) -> None:  # type: ignore[no-untyped-def]
+    """Base travel from FK and the support column equals the pelvis travel the IK was given (0.05 m)."""
+    q, support = _step(model)
+    x = splice.odometry(model, q, support)
+    assert x[0] == 0.0
+    assert x[-1] == pytest.approx(0.05, abs=1e-6)
+    assert np.all(np.diff(x) >= -1e-9)
+
+
+def test_odometry_standing_is_zero(model) -> None:  # type: ignore[no-untyped-def]
+    """A robot standing in double support does not move."""
+    q, _ = _step(model)
+    x = splice.odometry(model, np.repeat(q[:1], 50, axis=0), np.array(["double"] * 50))
+    np.testing.assert_allclose(x, 0.0, atol=1e-12)
+
+
+def test_quintic_offset_boundary_conditions() -> None:
+    """The offset starts at (dq, dqd) and ends at zero value, rate (and acceleration)."""
+    dq, dqd = np.array([0.1, -0.2]), np.array([0.5, 0.0])
+    rate = 1000.0
+    off, offd = splice.quintic_offset(dq, dqd, 800, rate)
+    np.testing.assert_allclose(off[0], dq)
+    np.testing.assert_allclose(offd[0], dqd)
+    assert np.abs(off[-1]).max() < 1e-6 and np.abs(offd[-1]).max() < 1e-3
+    # the rate is the derivative of the offset
+    np.testing.assert_allclose(np.gradient(off, 1 / rate, axis=0)[5:-5], offd[5:-5], atol=2e-3)
+
+
+def test_transition_continuous_at_both_ends() -> None:
+    """The spliced rows start at the present angle and velocity and end on the new sample's."""
+    rate = 1000.0
+    t = np.arange(600) / rate
+    q_new = np.column_stack([np.sin(t), np.cos(t)])
+    qd_new = np.column_stack([np.cos(t), -np.sin(t)])
+    q0, qd0 = np.array([0.05, 1.02]), np.array([0.9, 0.1])
+    q, qd = splice.transition(q0, qd0, q_new, qd_new, rate)
+    np.testing.assert_allclose(q[0], q0)
+    np.testing.assert_allclose(qd[0], qd0)
+    np.testing.assert_allclose(q[-1], q_new[-1], atol=1e-5)
+    np.testing.assert_allclose(qd[-1], qd_new[-1], atol=1e-2)
+
+
+def test_find_splice_picks_smallest_qc() -> None:
+    """The splice pair is where the two trajectories' postures are closest (identical rows give Q_c = 0)."""
+    a = (np.arange(50) / 50)[:, None] * np.ones((1, 12))
+    b = ((np.arange(50) + 25) / 50)[:, None] * np.ones((1, 12))
+    best = splice.find_splice(a, b, weights=np.ones(12), joint_range=np.ones(12), top=3)
+    i, j, qc = best[0]
+    assert qc == pytest.approx(0.0, abs=1e-12)
+    assert a[i, 0] == pytest.approx(b[j, 0])
+    assert [c[2] for c in best] == sorted(c[2] for c in best)
+
+
+def test_qc_weights_by_joint_type() -> None:
+    """Six per-type weights expand to the 12 joints of both legs in role order."""
+    w = splice.qc_weights((1.0, 0.5, 1.0, 1.0, 1.0, 0.0))
+    assert w.shape == (12,) and w[ROLES.index("hip_roll_r")] == 0.5 and w[ROLES.index("ankle_roll_l")] == 0.0
+
+
+def test_check_transition_limits_and_balance(model) -> None:  # type: ignore[no-untyped-def]
+    """A standing transition passes (ZMP inside the feet); one beyond an angle or velocity limit fails."""
+    q, support = _step(model)
+    hold = np.repeat(q[-1:], 300, axis=0)
+    sup = np.array(["double"] * 300)
+    ok = splice.check_transition(model, hold, np.zeros_like(hold), sup, np.zeros(12), rate_hz=1000.0,
+                                 velocity_safety=0.95, min_zmp_margin_m=0.0, stance="r")
+    assert ok.ok and ok.min_zmp_margin_m > 0.01
+    bad = hold.copy()
+    bad[:, ROLES.index("knee_pitch_l")] = model.upper[ROLES.index("knee_pitch_l")] + 0.01
+    res = splice.check_transition(model, bad, np.zeros_like(bad), sup, np.zeros(12), rate_hz=1000.0,
+                                  velocity_safety=0.95, min_zmp_margin_m=0.0, stance="r")
+    assert not res.ok and "knee_pitch_l" in res.reason
+    fast = np.zeros_like(hold)
+    fast[:, 0] = model.velocity[0]
+    res = splice.check_transition(model, hold, fast, sup, np.zeros(12), rate_hz=1000.0, velocity_safety=0.95,
+                                  min_zmp_margin_m=0.0, stance="r")
+    assert not res.ok and "velocity" in res.reason
