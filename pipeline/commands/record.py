@@ -193,16 +193,18 @@ def _pairs(kind: str, inputs: Sequence[Path], output: Path) -> list[tuple[Path, 
     return out
 
 
-def _job(kind: str, config_path: Path, robots: Path, processed: Path):
+def _job(kind: str, config_path: Path, robots: Path, processed: Path, raw: Path = Path("raw/follow")):
     if kind == "trial":
         return functools.partial(trial_job, config_path=config_path)
     if kind == "sample":
         return functools.partial(sample_job, config_path=config_path, robots=robots)
-    return functools.partial(follow_job, config_path=config_path, robots=robots, processed=processed)
+    return functools.partial(follow_job, config_path=config_path, robots=robots, processed=processed, raw=raw)
 
 
 output_option = click.option("-o", "--output", type=click.Path(path_type=Path), required=True,
                              help="An .rrd file (one input) or a folder.")
+raw_option = click.option("--raw", type=click.Path(file_okay=False, path_type=Path), default=Path("raw/follow"),
+                          show_default=True, help="The follow captures (the person's markers when no tracks exist).")
 robots_option = click.option("--robots", type=click.Path(file_okay=False, path_type=Path), default=ROBOTS,
                              show_default=True, help="Folder of robot URDF + TOML files.")
 
@@ -213,10 +215,10 @@ def command() -> None:
 
 
 def _run(kind: str, inputs: Sequence[Path], output: Path, jobs: int, config_path: Path, robots: Path,
-         processed: Path) -> None:
+         processed: Path, raw: Path = Path("raw/follow")) -> None:
     _cfg(config_path)  # a bad [record] table is one error, before any file
     pairs = _pairs(kind, inputs, output)
-    outcomes = run_many(_job(kind, config_path, robots, processed), pairs, jobs=jobs, desc=f"record {kind}")
+    outcomes = run_many(_job(kind, config_path, robots, processed, raw), pairs, jobs=jobs, desc=f"record {kind}")
     report(outcomes, stage=f"record {kind}")
 
 
@@ -248,24 +250,28 @@ def sample_cmd(inputs: tuple[Path, ...], output: Path, robots: Path, jobs: int, 
 @robots_option
 @click.option("--processed", type=click.Path(file_okay=False, path_type=Path), default=Path("processed"),
               show_default=True, help="Where to look for the person's marker tracks.")
+@raw_option
 @jobs_option
 @config_option
-def follow_cmd(inputs: tuple[Path, ...], output: Path, robots: Path, processed: Path, jobs: int,
+def follow_cmd(inputs: tuple[Path, ...], output: Path, robots: Path, processed: Path, raw: Path, jobs: int,
                config_path: Path) -> None:
     """Record follow trials: reports/follow/<t>/ folders (or reports/follow)."""
-    _run("follow", inputs, output, jobs, config_path, robots, processed)
+    _run("follow", inputs, output, jobs, config_path, robots, processed, raw)
 
 
 @command.command("all")
-@output_option
+@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="The recordings folder (reports/recordings).")
 @click.option("--processed", type=click.Path(file_okay=False, path_type=Path), default=Path("processed"),
               show_default=True, help="The processed/ folder (tracks, samples, ...).")
 @click.option("--follow", "follow_dir", type=click.Path(file_okay=False, path_type=Path),
               default=Path("reports/follow"), show_default=True, help="The follow trials' folder.")
 @robots_option
+@raw_option
 @jobs_option
 @config_option
-def all_cmd(output: Path, processed: Path, follow_dir: Path, robots: Path, jobs: int, config_path: Path) -> None:
+def all_cmd(output: Path, processed: Path, follow_dir: Path, robots: Path, raw: Path, jobs: int,
+            config_path: Path) -> None:
     """Record every trial in processed/tracks, every sample in processed/samples and every follow trial
     in reports/follow that exists, into the folder OUTPUT."""
     from pipeline.record import remove_stale_temps
@@ -285,7 +291,7 @@ def all_cmd(output: Path, processed: Path, follow_dir: Path, robots: Path, jobs:
         if not pairs:
             click.echo(f"record all: nothing in {folder}: no {kind} recordings", err=True)
             continue
-        outcomes += run_many(_job(kind, config_path, robots, processed), pairs, jobs=jobs, desc=f"record {kind}")
+        outcomes += run_many(_job(kind, config_path, robots, processed, raw), pairs, jobs=jobs, desc=f"record {kind}")
     for o in outcomes:
         if not o.error:
             click.echo(f"wrote {o.output}", err=True)
