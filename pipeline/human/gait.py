@@ -50,7 +50,8 @@ class GaitConfig:
     landing_window_s: float = param(0.1, unit="s", min=0.0, max=1.0,
                                     doc="hybrid: > 0 = landing at the heel's lowest point this long after the band crossing")
     match_window_s: float = param(0.3, unit="s", min=0.0, max=2.0,
-                                  doc="hybrid: a Zeni lift-off replaces the paper's rule's within this time")
+                                  doc="hybrid: a Zeni lift-off replaces the paper's rule's within this time "
+                                      "(or within half the swing that rule sees, if longer)")
     ground_percentile: float = param(5.0, min=0.0, max=50.0,
                                      doc="ground height of a shoe marker when the trial has no standing start [%]")
     min_contact_s: float = param(0.08, unit="s", min=0.0, max=2.0, doc="shorter ground contacts are ignored")
@@ -293,10 +294,17 @@ def events_hybrid(
                                window_s=cfg.landing_window_s)
     zeni_offs = [e.time_s for e in zeni if e.kind == "toe_off"]
     out = [Event(side, "heel_strike", x) for x in landings]
+    strikes = [e.time_s for e in coarse if e.kind == "heel_strike"]
     for e in coarse:
         if e.kind != "toe_off":
             continue
-        near = [z for z in zeni_offs if abs(z - e.time_s) < cfg.match_window_s]
+        # Zeni's lift-off of this stance: between the stance's landing and the next one, and within
+        # match_window_s of the paper's rule or in the first half of the swing that rule sees (in very
+        # slow walking the toe leaves its height band long after it has left the floor)
+        before = max((x for x in strikes if x < e.time_s), default=float(t[0]))
+        after = min((x for x in strikes if x > e.time_s), default=float(t[-1]))
+        reach = max(cfg.match_window_s, 0.5 * (after - e.time_s))
+        near = [z for z in zeni_offs if before < z < after and abs(z - e.time_s) < reach]
         out.append(Event(side, "toe_off", min(near, key=lambda z: abs(z - e.time_s)) if near else e.time_s))
     return sorted(out, key=lambda e: e.time_s)
 
