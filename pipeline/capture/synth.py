@@ -17,10 +17,14 @@ kinematics, so that joint centres, joint angles, contacts and events are exact a
    (0.255 s + 0.15 T gives 40 % swing at 1.03 s and 18.5 % at 7.2 s), so very slow walking is mostly
    double support. A person's own style scales the stride: ``step_length_m`` at ``speed_mps`` fixes a
    factor applied at every speed.
-3. **Footsteps.** Lift-offs alternate at every half period of the gait phase ``phi = int dt / T(v(t))``.
-   Each foot lands where the pelvis will be at the middle of the stance that follows (so the pelvis is over
-   the stance foot at mid-stance); the last two landings are at the stop position, side by side. The
-   deceleration is stretched so that the last lift-off falls a quarter period before the stop.
+3. **Footsteps.** Lift-offs alternate at every half period of the gait phase ``phi = int dt / T(v_c(t))``,
+   where the cadence speed ``v_c`` leads the pelvis speed when speeding up (``cadence_ramp_fraction``: the
+   cadence is reached within the first step and the steps lengthen, as in gait initiation) and lags it when
+   slowing down mid-walk (``cadence_brake_factor``: steps shorten first). Each foot lands where the pelvis
+   will be at ``foothold_stance_fraction`` (40 %) of the stance that follows, so the pelvis passes over the
+   stance foot; the first step is at least half a stride (within a quarter stride of the pelvis); the last
+   two landings are at the stop position, side by side. The deceleration to the stop is stretched so that
+   the last lift-off falls a quarter period before the stop.
 4. **Feet.** Rigid shoes with heel-strike and toe-off pitch: heel rocker (rotation about the fixed heel
    edge) after heel strike, foot flat, toe rocker (about the fixed toe tip) before toe-off, and a swing
    between them (cubic Hermite in position and pitch, velocities matched to the rockers, plus a clearance
