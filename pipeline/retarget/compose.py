@@ -113,8 +113,11 @@ def human_swings(
 
 
 def steady_swings(swings: Sequence[HumanSwing], /, *, trim: int = 1, n_cycles: int = 0) -> list[HumanSwing]:
-    """The steady part: drop ``trim`` swings at each end (the person's own start and stop), keep the
+    """The steady part: drop ``trim`` swings at each end (the person's own start and stop; fewer when that
+    would leave less than one cycle), keep the
     longest run of alternating sides, then at most ``n_cycles`` gait cycles (2 swings each; 0 = all)."""
+    # short lab captures (a person crossing the volume) have one cycle or two: trim only what they can spare
+    trim = min(trim, max(0, (len(swings) - 2) // 2))
     s = list(swings)[trim:len(swings) - trim if trim else None]
     best: list[HumanSwing] = []
     run: list[HumanSwing] = []
