@@ -24,6 +24,7 @@ import html
 import itertools
 import math
 import os
+import re
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -100,7 +101,7 @@ table{border-collapse:collapse;margin:.5em 0 1em;font-size:.88em}th,td{border:1p
 th{background:#eef2f7;text-align:left}td.num{text-align:right;font-variant-numeric:tabular-nums}
 tr:nth-child(even) td{background:#fafbfc}img{max-width:100%;border:1px solid #ddd;margin:.3em 0}
 .missing{background:#fff4e5;border-left:4px solid #f90;padding:.4em .8em}.ok{color:#170}.bad{color:#b00;font-weight:600}
-.scroll{overflow-x:auto;max-width:100%}td.long{min-width:22em}code{background:#f3f3f3;padding:0 .25em}nav a{margin-right:1em}.caption{color:#555;font-size:.9em;margin-top:0}
+.scroll{overflow-x:auto;max-width:100%}td.long{min-width:22em}.toc{font-size:.9em;line-height:1.6}code{background:#f3f3f3;padding:0 .25em}nav a{margin-right:1em}.caption{color:#555;font-size:.9em;margin-top:0}
 """
 
 
@@ -175,7 +176,20 @@ def link(page_dir: Path, target: Path, text: str) -> str:
     return f'<a href="{esc(Path(os.path.relpath(target, page_dir)).as_posix())}">{esc(text)}</a>'
 
 
+def _with_contents(body: str) -> str:
+    """Give every <h2> an id and put a list of links to them on top (when there are several)."""
+    heads = re.findall(r"<h2>(.*?)</h2>", body)
+    if len(heads) < 3:
+        return body
+    ids = [f"s{i}" for i in range(len(heads))]
+    it = iter(ids)
+    body = re.sub(r"<h2>", lambda _m: f'<h2 id="{next(it)}">', body)
+    toc = " &middot; ".join(f'<a href="#{i}">{h}</a>' for i, h in zip(ids, heads, strict=True))
+    return f'<p class="toc">{toc}</p>\n{body}'
+
+
 def page(title: str, body: str, *, page_dir: Path, index: Path) -> str:
+    body = _with_contents(body)
     nav = f"<nav>{link(page_dir, index, 'index')}</nav>" if page_dir / "index.html" != index else ""
     return (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{esc(title)}</title>"
             f"<style>{CSS}</style></head>\n<body>\n{nav}\n<h1>{esc(title)}</h1>\n{body}</body></html>\n")

@@ -144,8 +144,12 @@ def test_linked_images_and_pages_exist(built: tuple[Path, report.Written]) -> No
     root, _ = built
     for page in _all_pages(root / "reports"):
         parsed = _parse(page)
+        text = page.read_text()
         for src in parsed.images + [h for h in parsed.links if "://" not in h]:
-            assert (page.parent / src).resolve().is_file(), f"{page.name}: {src}"
+            if src.startswith("#"):
+                assert f'id="{src[1:]}"' in text, f"{page.name}: anchor {src}"
+            else:
+                assert (page.parent / src).resolve().is_file(), f"{page.name}: {src}"
     trial = _parse(root / "reports" / "trials" / "demo.html")
     assert {Path(s).name for s in trial.images} == {"fig5_tracks.png", "fig6_sticks.png", "fig7_angles.png",
                                                     "sample_plan.png"}
