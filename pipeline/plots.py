@@ -257,8 +257,13 @@ def verification_metrics(index: pd.DataFrame, metrics: Sequence[str], *, width_i
     axes = np.atleast_1d(fig.subplots(rows, cols)).ravel()
     ids = index["sample_id"].astype(str).tolist() if "sample_id" in index else [str(i) for i in range(len(index))]
     for ax, m in zip(axes, metrics, strict=False):
-        ax.bar(range(len(ids)), index[m].to_numpy(dtype=float), color="tab:purple")
-        ax.set_xticks(range(len(ids)), ids, rotation=60, ha="right", fontsize=7)
+        vals = index[m].to_numpy(dtype=float)
+        if len(ids) <= 60:  # a bar per sample while they can be told apart, else the distribution
+            ax.bar(range(len(ids)), vals, color="tab:purple")
+            ax.set_xticks(range(len(ids)), ids, rotation=60, ha="right", fontsize=7)
+        else:
+            ax.hist(vals[np.isfinite(vals)], bins=30, color="tab:purple")
+            ax.set_ylabel("samples")
         ax.set_title(m, fontsize=9)
         ax.grid(alpha=0.3, axis="y")
     for ax in axes[len(metrics):]:

@@ -73,6 +73,7 @@ class ReportConfig:
     paper_max_following_error_mm: tuple[float, ...] = param((52.0, 49.0), unit="mm", min=0.0,
                                                             doc="the paper's largest following errors")
     paper_final_error_mm: float = param(10.0, unit="mm", min=0.0, doc="the paper's error after following ends")
+    max_table_rows: int = param(500, min=10, doc="rows shown of a long table (the library's samples)")
 
 
 @dataclass(frozen=True)
@@ -723,7 +724,10 @@ def library_page(layout: Layout, cfg: ReportConfig, written: Written, trials: Se
         body.append("<h2>Samples</h2>")
         cols = [c for c in INDEX_SHOWN if c in index.columns]
         rows = []
-        for _, r in index.iterrows():
+        if len(index) > cfg.max_table_rows:
+            body.append(f"<p>The first {cfg.max_table_rows} of {len(index)} samples (the whole table is "
+                        f"<code>{esc(isrc)}</code>).</p>")
+        for _, r in index.head(cfg.max_table_rows).iterrows():
             sid = str(r.get("sample_id", ""))
             cells = []
             for c in cols:
