@@ -228,6 +228,11 @@ def compute_kinematics(df: pd.DataFrame, meta: Mapping[str, Any], cfg: Kinematic
     for name, how in jc.methods.items():
         if how.startswith("predictive") and cfg.centres.hip_method != "predictive":
             trust["body"] = f"{name} centre predicted ({how}): hip spacing and leg length are estimates"
+    n_full = sum(n_side.values())
+    n_steady = sum(1 for st in steps if st.steady and np.isfinite(st.stride_time_s))
+    if n_full >= 4 and n_steady < 0.6 * n_full:
+        warnings.append(f"{trial}: the pace changes within the trial: the summary is of the {n_steady} steady "
+                        f"steps (of {n_full}) at the most common pace")
     for k in PARAMETER_KEYS:
         if trust[k] is not True:
             summary[k] = None
@@ -261,6 +266,8 @@ def compute_kinematics(df: pd.DataFrame, meta: Mapping[str, Any], cfg: Kinematic
         "standing_start_s": float(t[standing][-1] - t[0]) if standing.any() else 0.0,
         "sole": "under the ankle centre along the foot normal, at the ankle height found where the foot is flat",
         "height": "leg length / 0.530 (Winter's hip height ratio)",
+        "summary": f"medians over the {n_steady} steady steps of {n_full} complete ones"
+                   if n_steady else f"medians over all {n_full} complete steps (none steady)",
     }
     quality = {
         "joint_centres": jc.quality,
