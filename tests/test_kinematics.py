@@ -236,6 +236,7 @@ REAL = [
     "nimblephysics/opencap_subject4_walkingTI1.trc",
     "nimblephysics/opencap_subject4_walkingTO1.trc",
     "nimblephysics/opencap_subject4_walkingTS1.trc",
+    "nimblephysics/camargo_levelground_ccw_fast_01_01.trc",  # turns: must say so
 ]
 # normal adult ranges while walking [deg], in the contract's signs, with a margin
 RANGES = {"hip_pitch": (-60, 30), "knee_pitch": (-15, 90), "ankle_pitch": (-45, 45), "hip_roll": (-30, 30),
