@@ -191,7 +191,9 @@ def _with_contents(body: str) -> str:
 
 def page(title: str, body: str, *, page_dir: Path, index: Path) -> str:
     body = _with_contents(body)
-    nav = f"<nav>{link(page_dir, index, 'index')}</nav>" if page_dir / "index.html" != index else ""
+    nav = ""
+    if page_dir / "index.html" != index:
+        nav = f"<nav>{link(page_dir, index, 'index')}{link(page_dir, index.parent / 'library.html', 'library')}</nav>"
     return (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{esc(title)}</title>"
             f"<style>{CSS}</style></head>\n<body>\n{nav}\n<h1>{esc(title)}</h1>\n{body}</body></html>\n")
 

@@ -234,6 +234,16 @@ def test_cli_report(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     assert "Missing: the verification result" in trial and "unreadable" in trial
 
 
+def test_cli_report_with_nothing_built(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Before any stage ran, `walklib report` still writes an index and a library page saying what is missing."""
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(main, ["report", "-o", "reports"])
+    assert res.exit_code == 0, res.output
+    index = (tmp_path / "reports" / "index.html").read_text()
+    assert "Missing: trials" in index and "Missing: follow trials" in index
+    assert "Missing: the library index" in (tmp_path / "reports" / "library.html").read_text()
+
+
 def test_fill_runs_and_number_format() -> None:
     """Gap runs count filled and NaN stretches; numbers show 4 significant digits."""
     assert report.fill_runs(np.array([0, 1, 1, 0, -1, 0, 2])) == 3
