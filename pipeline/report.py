@@ -189,10 +189,10 @@ def _with_contents(body: str) -> str:
     return f'<p class="toc">{toc}</p>\n{body}'
 
 
-def page(title: str, body: str, *, page_dir: Path, index: Path) -> str:
+def page(title: str, body: str, *, page_dir: Path, index: Path, nav_links: bool = True) -> str:
     body = _with_contents(body)
     nav = ""
-    if page_dir / "index.html" != index:
+    if nav_links:
         nav = f"<nav>{link(page_dir, index, 'index')}{link(page_dir, index.parent / 'library.html', 'library')}</nav>"
     return (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{esc(title)}</title>"
             f"<style>{CSS}</style></head>\n<body>\n{nav}\n<h1>{esc(title)}</h1>\n{body}</body></html>\n")
@@ -914,7 +914,7 @@ def index_page(trials: Sequence[str], follows: Sequence[str], layout: Layout, wr
     else:
         body.append("<p>Open one with <code>rerun &lt;file&gt;</code>:</p><ul>"
                     + "".join(f"<li><code>rerun {esc(layout.rel(p))}</code></li>" for p in rrds) + "</ul>")
-    text = page("walklib reports", "\n".join(body), page_dir=page_dir, index=out)
+    text = page("walklib reports", "\n".join(body), page_dir=page_dir, index=out, nav_links=False)
     _write_page(out, text, written)
     return out
 
