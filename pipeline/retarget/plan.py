@@ -269,6 +269,9 @@ def retarget(
 
     # --- 1-2: scaling -------------------------------------------------------------------------------
     human_len = float(np.median([w.end[0] - w.start[0] for w in steady]))
+    if human_len < 0:
+        raise TrialUnusable(trial, "retarget", f"the person's steady steps go backwards (median {human_len:.2f} m "
+                                                "along +x): the trial turns or is not aligned with +x")
     if human_len <= 0.01:
         raise TrialUnusable(trial, "retarget", f"the person's steps are {human_len * 1000:.0f} mm long (no walk)")
     strides = _stride_times(steady)
