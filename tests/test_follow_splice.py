@@ -56,18 +56,31 @@ def test_quintic_offset_boundary_conditions() -> None:
     np.testing.assert_allclose(np.gradient(off, 1 / rate, axis=0)[5:-5], offd[5:-5], atol=2e-3)
 
 
-def test_transition_continuous_at_both_ends() -> None:
-    """The spliced rows start at the present angle and velocity and end on the new sample's."""
+def test_transition_continuous_at_both_ends(model) -> None:  # type: ignore[no-untyped-def]
+    """The spliced rows start at the present posture (velocity continuous) and end on the new sample's; the
+    planted foot stays flat throughout."""
+    q, _ = _step(model)
     rate = 1000.0
-    t = np.arange(600) / rate
-    q_new = np.column_stack([np.sin(t), np.cos(t)])
-    qd_new = np.column_stack([np.cos(t), -np.sin(t)])
-    q0, qd0 = np.array([0.05, 1.02]), np.array([0.9, 0.1])
-    q, qd = splice.transition(q0, qd0, q_new, qd_new, rate)
-    np.testing.assert_allclose(q[0], q0)
-    np.testing.assert_allclose(qd[0], qd0)
-    np.testing.assert_allclose(q[-1], q_new[-1], atol=1e-5)
-    np.testing.assert_allclose(qd[-1], qd_new[-1], atol=1e-2)
+    q_new = q[100:400]
+    q_prev, q0 = q[39], q[40]  # a different posture: 60 rows earlier in the swing
+    tq, tqd = splice.transition(model, q_prev, q0, q_new, rate)
+    np.testing.assert_allclose(tq[0], q0, atol=1e-9)
+    np.testing.assert_allclose(tqd[0], (q0 - q_prev) * rate, atol=0.05)
+    np.testing.assert_allclose(tq[-1], q_new[-1], atol=1e-4)
+    np.testing.assert_allclose(tqd[-5], np.gradient(q_new, 1 / rate, axis=0)[-5], atol=0.02)
+    left = kin.sole_poses(model, tq)["l"]
+    np.testing.assert_allclose(left.rot, np.broadcast_to(np.eye(3), left.rot.shape), atol=1e-9)
+
+
+def test_periodic_cycle_wraps(model) -> None:  # type: ignore[no-untyped-def]
+    """A cycle made periodic starts as the original and its end joins its start (angle and velocity)."""
+    q, _ = _step(model)
+    rows = q[:301]
+    cq, cqd = splice.periodic_cycle(model, rows, 1000.0)
+    np.testing.assert_allclose(cq[0], rows[0], atol=1e-9)
+    assert len(cq) == 300
+    # the next row after the last is the first again
+    assert np.abs(cq[-1] + cqd[-1] / 1000.0 - cq[0]).max() < 2e-3
 
 
 def test_find_splice_picks_smallest_qc() -> None:

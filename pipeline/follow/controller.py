@@ -42,7 +42,7 @@ class FollowConfig:
                                doc="set distance held: at_start = the distance when the robot's steady walking "
                                    "begins (it starts one cycle late); fixed = set_distance_m")
     # PD law (PAPER 5.2)
-    kp_per_s: float = param(0.05, unit="1/s", min=0.0, max=10.0, doc="K_P: target speed change per metre of error")
+    kp_per_s: float = param(0.2, unit="1/s", min=0.0, max=10.0, doc="K_P: target speed change per metre of error")
     kd: float = param(0.0, min=0.0, max=10.0, doc="K_D: target speed change per m/s of error rate")
     step_length_exponent: float = param(0.5, min=-2.0, max=2.0,
                                         doc="l' = l_H (V'/V_H)^p; +1/2 per the PAPER.md note (printed: -1/2)")

@@ -2,15 +2,18 @@
 
 - :func:`prepare_track` turns one library sample (its ``samples.parquet`` rows: joints, ``phase``,
   ``support``) into a :class:`Track`: its double-support (DS) instants, one steady gait cycle starting at
-  a DS instant (the right foot's landing) made C1-periodic, and the base travel of every row from the
+  a DS instant (the right foot's landing) made periodic in the soles' poses relative to the pelvis
+  (then the leg IK), and the base travel of every row from the
   forward kinematics and the support column (:func:`odometry`).
 - :func:`find_splice`: the splice point is the pair of instants (one in the current DS window of the
   robot's present trajectory, one in the new sample's matching DS window) of smallest Q_c
   (pipeline.similarity.q_c, weights and normalisation of ``[similarity]``).
-- :func:`transition`: the new sample's rows from its splice instant on, plus an offset that starts at the
-  posture and velocity difference and decays to zero by the new sample's next landing along a quintic
-  (zero acceleration at both ends): angles and velocities are continuous at both ends and the new
-  sample's gait shape is kept in between.
+- :func:`transition`: the new sample's rows from its splice instant on, with the soles (relative to the
+  pelvis) offset by the difference of position and velocity at the splice, decaying to zero by the new
+  sample's next landing along a quintic (zero acceleration at both ends), then the analytic leg IK:
+  angles and velocities are continuous at both ends, the feet stay flat, the new gait shape is kept.
+  (A joint-space quintic of the angles, :func:`quintic_offset` on q, bends a foot that is on the ground
+  when the postures differ by the pelvis height: it made the robot fall.)
 - :func:`check_transition`: inside the joint angle limits and ``velocity_safety`` x the velocity limits,
   and balance re-checked: the multi-body ZMP of the spliced rows (in the stance foot's frame) inside the
   support polygon of the feet in contact by ``min_zmp_margin_m``.
@@ -116,24 +119,18 @@ def prepare_track(sample_id: str, rows: pd.DataFrame, model: RobotModel) -> Trac
             continue
         before = support[a - 1]
         ds.append((a, b, "r" if before == "left" else "l"))
-    steady_r = [a for a, _b, s in ds if s == "r" and phase[a] == "steady"]
+    # right landings inside the steady part, and the one that ends it (the first of the deceleration)
+    steady_r = [a for a, _b, s in ds if s == "r" and (phase[a] == "steady" or phase[a - 1] == "steady")]
     if len(steady_r) < 2:
         raise ValueError(f"sample {sample_id}: fewer than two right landings in its steady phase (no full cycle)")
-    vel_scale = np.maximum(np.abs(qd).max(axis=0), 1e-3)
     best, best_cost = (steady_r[0], steady_r[1]), np.inf
     for a, b in zip(steady_r[:-1], steady_r[1:], strict=True):
-        cost = float(np.sum(np.abs(q[b] - q[a])) + np.sum(np.abs(qd[b] - qd[a]) / vel_scale) * 0.01)
+        cost = float(np.sum(np.abs(q[b] - q[a])))
         if cost < best_cost:
             best, best_cost = (a, b), cost
     c0, c1 = best
-    n = c1 - c0
-    u = np.arange(n) / n
-    dq, dqd = q[c1] - q[c0], qd[c1] - qd[c0]
-    period = n / rate
-    # cubic Hermite: 0 (value, slope) at u = 0, (dq, dqd) at u = 1
-    off = np.outer(3 * u**2 - 2 * u**3, dq) + np.outer(u**3 - u**2, dqd * period)
-    offd = (np.outer(6 * u - 6 * u**2, dq) + np.outer(3 * u**2 - 2 * u, dqd * period)) / period
-    cq, cqd = q[c0:c1] - off, qd[c0:c1] - offd
+    period = (c1 - c0) / rate
+    cq, cqd = periodic_cycle(model, q[c0:c1 + 1], rate)
     cycle_ds = []
     half = None
     for a, b, s in ds:
@@ -187,11 +184,80 @@ def quintic_offset(dq: Array, dqd: Array, n: int, rate_hz: float) -> tuple[Array
     return np.outer(h0, dq) + np.outer(h1, dqd * dur), np.outer(h0d, dq) + np.outer(h1d, dqd * dur)
 
 
-def transition(q0: Array, qd0: Array, q_new: Array, qd_new: Array, rate_hz: float) -> tuple[Array, Array]:
-    """Rows (n, 12) from the present state (q0, qd0) onto the new rows ``q_new`` (n, 12): continuous angles and
-    velocities at both ends (PAPER.md 5.3: the transition planned as a trajectory, new angles between)."""
-    off, offd = quintic_offset(q0 - q_new[0], qd0 - qd_new[0], len(q_new), rate_hz)
-    return q_new + off, qd_new + offd
+def _rotvec(r: Array) -> Array:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(r).as_rotvec()
+
+
+def _rot(rv: Array) -> Array:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(rv).as_matrix()
+
+
+def relative_soles(model: RobotModel, q: Array) -> dict[str, kin.Pose]:
+    """Sole poses in the base frame (pos (N, 3) [m], rot (N, 3, 3)) of joint rows ``q`` (N, 12)."""
+    return kin.sole_poses(model, np.atleast_2d(q))
+
+
+def with_sole_offsets(model: RobotModel, q: Array, off_pos: dict[str, Array], off_rotvec: dict[str, Array],
+                      rate_hz: float) -> tuple[Array, Array]:
+    """Joint rows whose soles (base frame) are those of ``q`` moved by per-row offsets, by the analytic leg IK.
+
+    Offsets act on the feet relative to the pelvis, so a foot on the ground stays flat and, when both feet
+    get the same offset, their distance is kept (the pelvis moves instead). Returns (q (N, 12), qdot).
+    """
+    s = relative_soles(model, q)
+    pos = {k: s[k].pos + off_pos[k] for k in "lr"}
+    rot = {k: np.einsum("nij,njk->nik", _rot(off_rotvec[k]), s[k].rot) for k in "lr"}
+    out = kin.legs_ik(model, pos["l"], pos["r"], rot["l"], rot["r"])
+    return out, np.gradient(out, 1.0 / rate_hz, axis=0)
+
+
+def transition(model: RobotModel, q_prev: Array, q0: Array, q_new: Array, rate_hz: float) -> tuple[Array, Array]:
+    """Rows from the present posture ``q0`` (``q_prev`` one row earlier) onto the new rows ``q_new`` (n, 12).
+
+    The soles' positions (base frame) start at the present ones with the present velocities and join the new
+    sample's along a quintic offset (zero acceleration at both ends); their orientations join along a
+    quintic-weighted rotation; the leg IK turns them into joint angles. So angles and velocities are
+    continuous at both ends (PAPER.md 5.3) and the feet stay flat on the ground in between.
+
+    Raises:
+        UnreachableError: a blended sole is out of the leg's reach.
+    """
+    n = len(q_new)
+    old = relative_soles(model, np.stack([q_prev, q0]))
+    new = relative_soles(model, q_new)
+    off_p, off_r = {}, {}
+    u = np.arange(n) / n
+    h0 = 1 - 10 * u**3 + 15 * u**4 - 6 * u**5
+    for k in "lr":
+        v_old = (old[k].pos[1] - old[k].pos[0]) * rate_hz
+        v_new = (new[k].pos[1] - new[k].pos[0]) * rate_hz if n > 1 else np.zeros(3)
+        off_p[k] = quintic_offset(old[k].pos[1] - new[k].pos[0], v_old - v_new, n, rate_hz)[0]
+        off_r[k] = np.outer(h0, _rotvec(old[k].rot[1] @ new[k].rot[0].T))
+    return with_sole_offsets(model, q_new, off_p, off_r, rate_hz)
+
+
+def periodic_cycle(model: RobotModel, q: Array, rate_hz: float) -> tuple[Array, Array]:
+    """Rows ``q`` (n + 1, 12) of one gait cycle (the last row = the next cycle's first) made periodic: the
+    soles' end-of-cycle mismatch (base frame; position and velocity) is removed by a cubic Hermite offset
+    that is zero at the cycle's start, orientations likewise; returns (n, 12) rows and their velocities."""
+    n = len(q) - 1
+    s = relative_soles(model, q)
+    u = np.arange(n + 1) / n
+    period = n / rate_hz
+    h = 3 * u**2 - 2 * u**3
+    g = (u**3 - u**2) * period
+    off_p, off_r = {}, {}
+    for k in "lr":
+        p = s[k].pos
+        v = np.gradient(p, 1.0 / rate_hz, axis=0)
+        off_p[k] = -(np.outer(h, p[-1] - p[0]) + np.outer(g, v[-1] - v[0]))
+        off_r[k] = -np.outer(h, _rotvec(s[k].rot[-1] @ s[k].rot[0].T))
+    out, outd = with_sole_offsets(model, q, off_p, off_r, rate_hz)
+    return out[:-1], outd[:-1]
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,7 @@ from pipeline.follow import splice
 from pipeline.follow.controller import Decision, FollowConfig, FollowController
 from pipeline.follow.online import OnlineGait, PersonStep
 from pipeline.human.gait import GaitConfig
+from pipeline.errors import UnreachableError
 from pipeline.robot.model import SIDES, RobotModel
 from pipeline.similarity import SimilarityConfig
 
@@ -225,7 +226,13 @@ def run_follow(
         max_duration_s: stop the simulation here (tests); default: the person's capture plus what the robot
             needs to stop and stand.
     """
-    idx = index[index["sample_id"].isin(list(tracks))].reset_index(drop=True)
+    idx = index[index["sample_id"].isin(list(tracks))].reset_index(drop=True).copy()
+    # retrieval sees what the robot will walk: the played cycle's stride, period and speed (odometry),
+    # which can differ by some per cent from the index's medians over the whole steady part
+    for i, sid in enumerate(idx["sample_id"]):
+        tr = tracks[sid]
+        idx.loc[i, ["step_length_m", "period_s", "speed_mps"]] = [tr.cycle_advance_m, tr.cycle_len / tr.rate_hz,
+                                                                  tr.speed_mps]
     ctrl = FollowController(idx, cfg, weights=weights, tie_tolerance=tie_tolerance)
     dt = vcfg.time_step_s
     for tr in tracks.values():
@@ -300,8 +307,12 @@ def run_follow(
         last = "no candidate"
         for i, j, _qc in cands:
             i0, j0 = a0 + i, b0 + j
-            tq, tqd = splice.transition(cur.cycle_q[i0], cur.cycle_qd[i0], new.cycle_q[j0:new.cycle_half],
-                                        new.cycle_qd[j0:new.cycle_half], new.rate_hz)
+            try:
+                tq, tqd = splice.transition(robot, cur.cycle_q[i0 - 1], cur.cycle_q[i0],
+                                            new.cycle_q[j0:new.cycle_half], new.rate_hz)
+            except UnreachableError as exc:
+                last = str(exc)
+                continue
             chk = splice.check_transition(robot, tq, tqd, new.support[new.cycle_start + j0:new.cycle_start +
                                                                        new.cycle_half],
                                           cur.cycle_q[i0] - new.cycle_q[j0], rate_hz=new.rate_hz,
@@ -347,8 +358,10 @@ def run_follow(
                                        normalise=scfg.qc_normalise, step=step, top=3)
             for i, j, _qc in cands:
                 i0, j0 = win[0] + i, a + j
-                tq, tqd = splice.transition(cur.cycle_q[i0], cur.cycle_qd[i0], tr.q[j0:end], tr.qd[j0:end],
-                                            tr.rate_hz)
+                try:
+                    tq, tqd = splice.transition(robot, cur.cycle_q[i0 - 1], cur.cycle_q[i0], tr.q[j0:end], tr.rate_hz)
+                except UnreachableError:
+                    continue
                 chk = splice.check_transition(robot, tq, tqd, tr.support[j0:end], cur.cycle_q[i0] - tr.q[j0],
                                               rate_hz=tr.rate_hz, velocity_safety=cfg.velocity_safety,
                                               min_zmp_margin_m=cfg.min_zmp_margin_m, stance=side)
@@ -399,15 +412,14 @@ def run_follow(
                         current = tracks[dec.chosen_id]
                         n_blend = int(cfg.stand_blend_s / dt)
                         q_now = q_plan[-1]
-                        tq, tqd = splice.transition(q_now, np.zeros_like(q_now),
-                                                    np.repeat(current.q[:1], n_blend, axis=0),
-                                                    np.zeros((n_blend, len(q_now))), 1.0 / dt)
+                        tq, tqd = splice.transition(robot, q_now, q_now, np.repeat(current.q[:1], n_blend, axis=0),
+                                                    1.0 / dt)
                         plan.append(tq, tqd)
                         plan.append(current.q[:current.cycle_start], current.qd[:current.cycle_start])
                         mode, boundary = "lead", "r"
                         event(t, f"first cycle measured; start with {current.sample_id}")
                     else:
-                        plan.append(q_plan[-1:], np.zeros((1, q_plan.shape[1])))
+                        plan.append(np.repeat(q_plan[-1:], 100, axis=0), np.zeros((100, q_plan.shape[1])))
                 elif mode in ("lead", "walk"):
                     assert current is not None
                     if mode == "lead":
@@ -458,7 +470,7 @@ def run_follow(
                     if final_end is None:
                         final_end = t
                         event(t, "robot stands")
-                    plan.append(q_plan[-1:], np.zeros((1, q_plan.shape[1])))
+                    plan.append(np.repeat(q_plan[-1:], 100, axis=0), np.zeros((100, q_plan.shape[1])))
                     if t - final_end >= cfg.tail_s:
                         break
                 q_plan, qd_plan = plan.rows()
