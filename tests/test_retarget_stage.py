@@ -131,7 +131,7 @@ def _fast_config(tmp_path: Path) -> Path:
 
 
 def test_cli_writes_a_sample_and_refuses_an_unusable_trial(tmp_path: Path) -> None:
-    """`walklib retarget` writes the sample with its metadata; a trial without a steady cycle gives a
+    """`walklib retarget` writes the sample with its metadata; a trial without a gait cycle gives a
     one-line error, exit code 1 and no file."""
     df, info = example_kinematics(n_cycles=1, rate_hz=100.0)
     src = tmp_path / "kin" / "walk.parquet"
@@ -149,6 +149,7 @@ def test_cli_writes_a_sample_and_refuses_an_unusable_trial(tmp_path: Path) -> No
     assert meta["provenance"]["stage"] == "retarget"
 
     short, sinfo = example_kinematics(n_cycles=0, rate_hz=100.0)
+    short["contact_r"] = True  # the right foot never lifts: no gait cycle at all
     bad = tmp_path / "kin" / "short.parquet"
     write_parquet(short, bad, {})
     write_json(sinfo, bad.with_suffix(".json"))
