@@ -7,7 +7,7 @@ runs with all three families; two comparisons are printed:
 2. the paper's setting: each joint over each whole steady gait cycle of the smoothed robot trajectory.
 
 and whether each agrees with the paper's ranking (sum of sines > Fourier > Gaussian at equal terms).
-Writes bench/results_fit.json. Usage: ``.venv/bin/python bench/bench_fit.py [--limit N] [TRUTH ...]``.
+Writes bench/out/fit.json. Usage: ``.venv/bin/python bench/bench_fit.py [--limit N] [TRUTH ...]``.
 """
 
 from __future__ import annotations
@@ -115,7 +115,8 @@ def main() -> None:
                 f"{cfg.fit_terms} terms; per joint over the whole sample:", s1))
     print()
     print(table(f"2. per steady gait cycle (the paper's setting), {cfg.fit_terms} terms, each joint:", s2))
-    (ROOT / "bench" / "results_fit.json").write_text(json.dumps(
+    (ROOT / "bench" / "out").mkdir(exist_ok=True)
+    (ROOT / "bench" / "out" / "fit.json").write_text(json.dumps(
         {"stage_segments": s1, "gait_cycles": s2, "per_trial": per_trial, "n_terms": cfg.fit_terms},
         indent=2, sort_keys=True) + "\n")
 
