@@ -269,10 +269,12 @@ def pelvis_track(positions: np.ndarray, names: list[str]) -> tuple[np.ndarray, s
 
 
 def walking_heading(track: np.ndarray, *, min_travel_m: float) -> tuple[float | None, float]:
-    """Main horizontal walking direction [rad] of a (N, 3) track (PCA of x, y), and the travel along it [m].
+    """Main horizontal walking direction [rad] of a (N, 3) track, and the travel along it [m].
 
-    The sign points from where the trial starts to where it ends (means of the first and last 10 % of the
-    seen samples). None when the travel is below ``min_travel_m`` (standing, treadmill).
+    The direction from where the trial starts to where it ends (means of the first and last 10 % of the
+    seen samples) when that is at least ``min_travel_m``; otherwise the principal axis of the x, y samples
+    (a back-and-forth capture), signed the same way. None when the travel is below ``min_travel_m``
+    (standing, treadmill).
     """
     xy = track[np.isfinite(track[:, 0]), :2]
     if len(xy) < 3:
@@ -282,6 +284,11 @@ def walking_heading(track: np.ndarray, *, min_travel_m: float) -> tuple[float | 
     u = vt[0]
     m = max(1, len(xy) // 10)
     disp = xy[-m:].mean(axis=0) - xy[:m].mean(axis=0)
+    dist = float(np.hypot(*disp))
+    if dist >= min_travel_m:
+        # Start-to-end displacement: unbiased by the pelvis' lateral sway and by how long the person
+        # stood at either end (PCA of the samples was 0.2-0.7 deg off on synthetic straight walks).
+        return math.atan2(disp[1], disp[0]), dist
     along = float(disp @ u)
     if along < 0:
         u, along = -u, -along
