@@ -101,7 +101,7 @@ def _sagittal_sticks(ax: Any, chains: Sequence[np.ndarray], colours: Sequence[st
     for i in picks:
         for ch, c in zip(chains, colours, strict=True):
             ax.plot(ch[i, :, 0], ch[i, :, 2], "-o", color=c, ms=2.5, lw=1.2, alpha=0.85)
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("x forward [m]")
     ax.set_ylabel("z up [m]")
     ax.set_title(title, fontsize=10)
