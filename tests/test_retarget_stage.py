@@ -182,3 +182,24 @@ def test_synthetic_truth_is_walkable(model) -> None:  # type: ignore[no-untyped-
     assert_walkable(sample.frame, model)
     # the paper's person walks at about the robot's paper speed: no extra time stretch needed
     assert sample.meta["scaling"]["time"]["stretch"] == pytest.approx(1.0)
+
+
+def test_a_second_robot_needs_no_code(tmp_path: Path) -> None:
+    """The same stage makes a walkable sample for a differently sized robot (configs/robots/minibot.*),
+    its joint columns named by that robot's URDF."""
+    mini = load_robot("minibot")
+    df, info = example_kinematics(n_cycles=1, rate_hz=100.0)
+    sample = retarget(df, info, mini, dataclasses.replace(RetargetConfig(), **FAST), trial="mini")
+    assert set(mini.joint_names) <= set(sample.frame.columns)
+    assert_walkable(sample.frame, mini)
+    assert sample.meta["params"]["step_length_m"] <= 0.41 * mini.legs["l"].leg_length_m + 1e-9
+
+
+def test_fig7_png(example_sample, model, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """The Fig. 7 PNG writer draws person vs robot joint angles into a PNG file."""
+    from pipeline.retarget.plots import write_angles_png
+
+    kin_df, _, sample = example_sample
+    out = tmp_path / "fig7.png"
+    write_angles_png(human_vs_robot_angles(sample.frame, sample.meta, kin_df, model), out, title="example")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -56,6 +56,8 @@ class RetargetConfig:
     max_speed_mps: float = param(0.10, unit="m/s", min=0.005, max=1.0, doc="fastest robot walk allowed")
     min_period_s: float = param(2.0, unit="s", min=0.5, max=60.0, doc="shortest robot stride time allowed")
     max_step_length_m: float = param(0.20, unit="m", min=0.01, max=0.5, doc="longest robot step (one swing)")
+    max_step_leg_ratio: float = param(0.41, min=0.05, max=1.5,
+                                      doc="longest robot step / its leg length (0.41: GOROBOT-II's 0.20 m)")
     min_step_height_m: float = param(0.02, unit="m", min=0.005, max=0.2, doc="lowest swing clearance")
     max_step_height_m: float = param(0.05, unit="m", min=0.005, max=0.2, doc="highest swing clearance")
     k_hip_forward: float = param(0.0, min=0.0, max=10.0, doc="k_11 override (0 = from geometry)")
@@ -277,7 +279,8 @@ def retarget(
     strides = _stride_times(steady)
     human_period = float(np.median(strides)) if strides.size else 2 * float(
         np.median([w.land_s - w.lift_s + w.ds_before_s for w in steady]))
-    robot_len = scale.robot_step_length(human_len, human, robot, max_step_length_m=cfg.max_step_length_m)
+    robot_len = scale.robot_step_length(human_len, human, robot, max_step_length_m=min(
+        cfg.max_step_length_m, cfg.max_step_leg_ratio * robot.leg_length_m))
     ratios = scale.default_ratios(human, robot, human_step_length_m=human_len, robot_step_length_m=robot_len)
     ratios = scale.override_ratios(ratios, {k: getattr(cfg, k) for k in ratios.as_dict()})
     ts = scale.time_scaling(method=cfg.time_scaling, human_period_s=human_period,
@@ -338,7 +341,8 @@ def retarget(
     # --- 4: balance: CoM plan, pelvis height, pelvis correction --------------------------------------
     walk = plan.phase_spans["accelerate"][0], plan.phase_spans["decelerate"][1]
     wsel = (t >= walk[0]) & (t <= walk[1])
-    human_z = float(np.nanmean(hz[hsel])) if hsel.any() else stand_z
+    # the scaled hip is the hip centre's height; the pelvis (base) frame sits hip_m above or below it
+    human_z = float(np.nanmean(hz[hsel])) - float(leg.hip_m[2]) if hsel.any() else stand_z
     target = min(human_z, stand_z) + osc
 
     def height(pel_xy: np.ndarray) -> np.ndarray:
