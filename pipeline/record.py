@@ -391,6 +391,10 @@ def _log_gait_summary(rec: Any, summary: Mapping[str, Any], kin: pd.DataFrame | 
     text = _markdown_table("Walking parameters", params)
     if isinstance(summary.get("body"), Mapping):
         text += "\n" + _markdown_table("Body geometry", summary["body"])
+    colours = {1: "gold", 2: "orange", 3: "magenta"}
+    text += ("\n### Colours\n\nmarkers: grey measured; filled " + ", ".join(f"{colours[k]} {FILL_NAMES[k]}" for k in colours)
+             + " (a gap is a marker that disappears); skeleton blue left, red right; events green heel strike, "
+               "orange toe-off\n")
     rec.log("summary", rr.TextDocument(text, media_type="text/markdown"), static=True)
     counts["summary"] = 1
     return counts
