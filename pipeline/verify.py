@@ -335,6 +335,7 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
         rec_margin = np.full(n_rec, np.nan)
         rec_force = np.zeros((n_rec, 2))
         rec_sole = np.zeros((n_rec, 2, 2))
+        rec_tilt_sole = np.zeros((n_rec, 2))
         rec_k = np.zeros(n_rec, dtype=np.int64)
         fell_reason: str | None = None
         fell_time: float | None = None
@@ -370,6 +371,8 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
             rec_tilt[r] = math.degrees(math.acos(max(-1.0, min(1.0, rot_b[8]))))
             sl = soles()
             rec_sole[r, 0] = sl["l"][0][:2]
+            # sole tilt from horizontal: the angle of the sole's normal (its z axis) to the world z
+            rec_tilt_sole[r] = [sl[s][1][2, 2] for s in SIDES]
             rec_sole[r, 1] = sl["r"][0][:2]
             fsum, pxy = np.zeros(2), np.zeros(2)
             other: int | None = None
@@ -408,6 +411,9 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
     n = r
     rec_t, rec_q, rec_tau, rec_rpy, rec_tilt = rec_t[:n], rec_q[:n], rec_tau[:n], rec_rpy[:n], rec_tilt[:n]
     rec_cop, rec_margin, rec_force, rec_sole, rec_k = rec_cop[:n], rec_margin[:n], rec_force[:n], rec_sole[:n], rec_k[:n]
+    stance = rec_force > cfg.min_contact_force_n
+    sole_tilt = np.degrees(np.arccos(np.clip(rec_tilt_sole[:n], -1.0, 1.0)))
+    sole_tilt_stance = sole_tilt[stance]
     err = rec_q - q_steps[rec_k] if n else np.zeros((0, len(ROLES)))
     err_deg = np.degrees(np.abs(err))
     slips: dict[str, list[float]] = {}
@@ -451,6 +457,9 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
         if err_deg.size else {},
         "min_cop_margin_mm": float(margins.min() * 1000.0) if margins.size else float("nan"),
         "min_cop_margin_time_s": margin_time,
+        # how long the CoP was within min_cop_margin_mm of the polygon edge (the robot on a foot's edge)
+        "cop_edge_time_s": float(np.count_nonzero(margins < cfg.min_cop_margin_mm / 1000.0)) * record_every * dt,
+        "max_stance_sole_tilt_deg": float(sole_tilt_stance.max()) if sole_tilt_stance.size else 0.0,
         "cop_zmp_rms_mm": zmp_rms * 1000.0,
         "max_foot_slip_mm": float(max(all_slips) * 1000.0) if all_slips else 0.0,
         "foot_slip_per_stance_mm": {s: [round(v * 1000.0, 4) for v in slips[s]] for s in SIDES},
