@@ -253,6 +253,25 @@ def test_fill_runs_and_number_format() -> None:
     assert report.fmt_number(0.99996) == "0.99996"  # an R^2 near 1 is not shown as 1
 
 
+def test_gait_window_and_scaling() -> None:
+    """The Fig. 6 stride is the heel-strike pair nearest mid-trial; Fig. 7 spans first to last heel strike;
+    the scaled person is (p - origin) * k with the hip, mean and ankle ratios."""
+    events = [{"side": "l", "kind": "heel_strike", "time_s": t} for t in (1.0, 2.2, 3.4, 4.6)]
+    events += [{"side": "r", "kind": "toe_off", "time_s": 2.0}]
+    time_s = np.linspace(0.0, 6.0, 61)
+    assert report.gait_window({"events": events}, time_s) == (2.2, 3.4)
+    assert report.gait_window({"events": events}, time_s, whole=True) == (1.0, 4.6)
+    assert report.gait_window({"events": []}, time_s) is None
+    kin = pd.DataFrame({f"{n}_{s}_{a}": [1.0] for n in ("hip_centre", "knee_centre", "ankle_centre", "sole")
+                        for s in "lr" for a in "xyz"})
+    ratios = {f"k_hip_{d}": 0.5 for d in ("forward", "lateral", "vertical")}
+    ratios |= {f"k_ankle_{d}": 0.25 for d in ("forward", "lateral", "vertical")}
+    chains = report.scaled_chains(kin, {"ratios": ratios, "origin_m": [0.0, 0.0, 0.0]})
+    assert chains is not None
+    np.testing.assert_allclose(chains[0][0, :, 0], [0.5, 0.375, 0.25, 0.25])
+    assert report.scaled_chains(kin, {"ratios": {}}) is None
+
+
 def test_report_config_rejects_bad_values(tmp_path: Path) -> None:
     """The [report] table is validated: a negative dpi names the key."""
     from pipeline.config import load_section
