@@ -53,9 +53,12 @@ class FollowConfig:
     hysteresis_beta: float = param(0.97, min=0.0, max=1.0,
                                    doc="keep the current sample while S_(f-1) >= beta (PAPER 5.2)")
     # the person's stop
-    stop_speed_mps: float = param(0.004, unit="m/s", min=0.0, max=1.0,
+    stop_speed_mps: float = param(0.006, unit="m/s", min=0.0, max=1.0,
                                   doc="the person's pelvis slower than this (1 s window) and no foot in the air ...")
-    stop_hold_s: float = param(1.0, unit="s", min=0.0, max=30.0, doc="... for this long = the person has stopped")
+    stop_hold_s: float = param(0.5, unit="s", min=0.0, max=30.0, doc="... for this long = the person has stopped")
+    closing_fraction: float = param(0.35, min=0.0, max=1.0,
+                                    doc="both feet down closer than this x the step length = the person's closing "
+                                        "step: the stop is planned for the predicted standing position")
     final_band_mm: float = param(10.0, unit="mm", min=0.0, doc="settled when |error| stays within this (PAPER: 10)")
     # splice and transition (PAPER 5.3)
     splice_step_s: float = param(0.01, unit="s", min=0.001, max=0.5, doc="spacing of the splice candidates searched")

@@ -92,6 +92,8 @@ class OnlineGait:
         self.speed_now_mps = float("nan")   # pelvis speed over the last second
         self.time_s = float("nan")
         self.n_frames = 0
+        self._over: list[float] = [float("nan"), float("nan")]   # pelvis x - mean heel / toe x, standing start
+        self._mx = {s: [float("nan"), float("nan")] for s in SIDES}  # last seen heel, toe x per foot
 
     # ---------------------------------------------------------------------------------------------
     def push(self, t: float, row: NDArray[np.float64]) -> list[PersonStep]:
@@ -120,6 +122,10 @@ class OnlineGait:
                 with np.errstate(all="ignore"):
                     z0 = np.nanmedian(z, axis=0) if np.isfinite(z).any() else np.full(4, np.nan)
                 self._feet["l"].z0, self._feet["r"].z0 = z0[:2].tolist(), z0[2:].tolist()
+                for k in (0, 1):  # heels, toes
+                    xs2 = [float(row[self._foot_idx[s][k], 0]) for s in SIDES if self._foot_idx[s][k] >= 0]
+                    if len(xs2) == 2 and all(v == v for v in xs2) and np.isfinite(self.position_m):
+                        self._over[k] = self.position_m - 0.5 * (xs2[0] + xs2[1])
                 self._calibrated = True
                 self._calib = []
             return []
@@ -144,6 +150,7 @@ class OnlineGait:
                 continue
             seen = True
             x = float(row[i, 0])
+            self._mx[side][k] = x
             xsum, nx = xsum + x, nx + 1
             z0 = f.z0[k]
             # ground height never seen standing: the lowest height so far (the low-percentile fallback, causal)
@@ -210,6 +217,23 @@ class OnlineGait:
     def last_step(self) -> PersonStep | None:
         """The latest completed gait cycle (None before the first)."""
         return self.steps[-1] if self.steps else None
+
+    def closing_position(self, fraction: float) -> float | None:
+        """The person's predicted standing position [m] once both feet are down side by side (the same shoe
+        marker of both feet closer than ``fraction`` x the last step length) and the pelvis has slowed below
+        half the last step's speed: the markers' mean x plus the pelvis offset over them measured at the
+        standing start; None otherwise."""
+        if not self.steps or any(not f.in_contact for f in self._feet.values()):
+            return None
+        if not self.speed_now_mps < 0.5 * self.steps[-1].speed_mps:
+            return None
+        for k in (0, 1):
+            xl, xr = self._mx["l"][k], self._mx["r"][k]
+            if np.isfinite(xl) and np.isfinite(xr) and np.isfinite(self._over[k]):
+                if abs(xl - xr) >= fraction * self.steps[-1].step_length_m:
+                    return None
+                return 0.5 * (xl + xr) + self._over[k]
+        return None
 
     def walking(self) -> bool:
         """A foot is in the air now (a landing not yet confirmed counts as in the air)."""

@@ -329,7 +329,9 @@ def run_follow(
     def stop_rows(cur: splice.Track, side: str, t: float) -> tuple[Array, Array, str] | None:
         """Rows that splice into a library sample's decelerating steps and stand the robot up where the
         predicted travel (odometry) is nearest the remaining distance; None = walk on half a cycle."""
+        nonlocal stop_target
         assert stop_target is not None
+        stop_target = max(stop_target, online.position_m - d_ref)  # the person crept further
         remaining = stop_target - robot_x
         win = cur.cycle_ds[0] if side == "r" else cur.cycle_ds[1]
         half_adv = float(cur.base_x[cur.cycle_start + cur.cycle_half] - cur.base_x[cur.cycle_start]) \
@@ -389,6 +391,9 @@ def run_follow(
                 if j_p >= len(t_p):
                     stop_time, stop_target = t, online.position_m - d_ref
                     event(t, "capture ended: the person is taken as stopped")
+                elif (pred := online.closing_position(cfg.closing_fraction)) is not None:
+                    stop_time, stop_target = t, max(pred, online.position_m) - d_ref
+                    event(t, f"person closes the feet: predicted stop at x = {pred:.3f} m")
                 elif online.walking() or not (abs(online.speed_now_mps) < cfg.stop_speed_mps):
                     still_since = None
                 else:
@@ -442,8 +447,12 @@ def run_follow(
                         last_dec = (t, e)
                         step_p = online.last_step
                         assert step_p is not None
+                        # a person slowing down shows it in the pelvis before a slower step completes
+                        v_h = step_p.speed_mps
+                        if np.isfinite(online.speed_now_mps) and 0.0 <= online.speed_now_mps < v_h:
+                            v_h = max(online.speed_now_mps, cfg.min_target_speed_mps)
                         dec = ctrl.decide(t, person_step_length_m=scale_step(step_p.step_length_m),
-                                          person_speed_mps=step_p.speed_mps,
+                                          person_speed_mps=v_h,
                                           error_m=e, error_rate_mps=edot, current_id=current.sample_id,
                                           body=person_body)
                         decisions.append(dec)
