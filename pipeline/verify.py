@@ -70,7 +70,7 @@ class VerifyConfig:
     contact_mapping: str = param("tangent", choices=("tangent", "secant", "pybullet_default"),
                                  doc="linear stiffness = tangent or secant of the law at the static penetration "
                                      "(pybullet_default: leave PyBullet's own contact, for comparison)")
-    friction_anchor: bool = param(False, doc="PyBullet frictionAnchor on the feet (no creep, but rocks at landings)")
+    friction_anchor: bool = param(True, doc="PyBullet frictionAnchor on the feet: static friction without creep")
     # fall detection
     fall_trunk_tilt_deg: float = param(30.0, unit="deg", min=1.0, max=90.0, doc="trunk tilt that counts as a fall")
     fall_base_height_ratio: float = param(0.6, min=0.0, max=1.0,

@@ -190,7 +190,7 @@ def test_standing_passes_at_both_frictions(robot) -> None:  # type: ignore[no-un
     for key in verify.RESULT_KEYS:
         assert key in res and all(key in r for r in res["by_friction"].values())
     assert res["max_tracking_error_deg"] < 0.05
-    assert res["max_foot_slip_mm"] < 1.0  # PyBullet's soft contact creeps ~0.2 mm/s (docs/contact_model.md)
+    assert res["max_foot_slip_mm"] < 0.1  # frictionAnchor: no creep (docs/contact_model.md)
     assert res["min_cop_margin_mm"] > 40.0  # CoP near the middle of the two soles
     assert abs(res["distance_walked_m"]) < 1e-3 and res["planned_distance_m"] == pytest.approx(0.0)
     assert res["max_trunk_tilt_deg"] < 0.1
