@@ -131,7 +131,7 @@ def _fast_config(tmp_path: Path) -> Path:
 
 
 def test_cli_writes_a_sample_and_refuses_an_unusable_trial(tmp_path: Path) -> None:
-    """`walklib retarget` writes the sample with its metadata; a trial without a gait cycle gives a
+    """`walklib retarget` writes the sample with its metadata (the same bytes twice); a trial without a gait cycle gives a
     one-line error, exit code 1 and no file."""
     df, info = example_kinematics(n_cycles=1, rate_hz=100.0)
     src = tmp_path / "kin" / "walk.parquet"
@@ -147,6 +147,9 @@ def test_cli_writes_a_sample_and_refuses_an_unusable_trial(tmp_path: Path) -> No
     assert meta["checks"]["passed"] and meta["body"] == info["body"]
     assert {"sines", "fourier", "gaussian"} >= set(next(iter(meta["fit"]["table"].values())))
     assert meta["provenance"]["stage"] == "retarget"
+    again = tmp_path / "samples" / "again" / "walk.parquet"
+    r = CliRunner().invoke(main, ["retarget", str(src), "-o", str(again), "--config", str(cfg)])
+    assert r.exit_code == 0 and sha256_file(again) == sha256_file(out)  # deterministic bytes
 
     short, sinfo = example_kinematics(n_cycles=0, rate_hz=100.0)
     short["contact_r"] = True  # the right foot never lifts: no gait cycle at all
