@@ -131,8 +131,8 @@ def _fast_config(tmp_path: Path) -> Path:
 
 
 def test_cli_writes_a_sample_and_refuses_an_unusable_trial(tmp_path: Path) -> None:
-    """`walklib retarget` writes the sample with its metadata (the same bytes twice); a trial without a gait cycle gives a
-    one-line error, exit code 1 and no file."""
+    """`walklib retarget` writes the sample with its metadata (the same bytes twice); a trial without a
+    gait cycle gives a one-line error, exit code 1 and no file."""
     df, info = example_kinematics(n_cycles=1, rate_hz=100.0)
     src = tmp_path / "kin" / "walk.parquet"
     write_parquet(df, src, {})
