@@ -225,3 +225,27 @@ def test_fit_segments_blend_continuously() -> None:
         assert np.abs(y - q).max() < 0.01
         v = np.gradient(y, t, axis=0)
         assert np.abs(v - np.gradient(q, t, axis=0)).max() < 0.05  # a jump at a boundary would be far larger
+
+
+def test_flat_sole_constraint_signs_from_fk() -> None:
+    """With every pitch axis along +y the sole pitch is the sum of hip, knee and ankle pitch: s_i = +1;
+    a tilted stance foot is made flat (FK pitch 0) by the margin shares, inside the limits."""
+    from pipeline.retarget.checks import sole_tilt
+    from pipeline.robot import kinematics as kin
+    from pipeline.robot.model import ROLES, load_robot
+
+    m = load_robot("gorobot2")
+    q = kin.legs_ik(m, np.array([0.05, 0.0625, -0.37]), np.array([-0.05, -0.0625, -0.37]))
+    cols = [ROLES.index(r) for r in ("hip_pitch_l", "knee_pitch_l", "ankle_pitch_l")]
+
+    def pitch(qq: np.ndarray) -> np.ndarray:
+        return sole_tilt(kin.sole_poses(m, qq)["l"].rot)[0]
+
+    signs = flatfoot.constraint_signs(pitch, q, cols)
+    np.testing.assert_array_equal(signs, [1.0, 1.0, 1.0])
+    tilted = np.tile(q, (3, 1))
+    tilted[:, cols[2]] += np.array([0.02, -0.03, 0.01])
+    fixed, n = flatfoot.compensate(tilted, pitch(tilted), np.ones(3, bool), m.lower, m.upper, columns=cols,
+                                   signs=signs)
+    assert n == 3 and np.abs(pitch(fixed)).max() < 1e-9
+    assert np.all(fixed >= m.lower) and np.all(fixed <= m.upper)

@@ -18,6 +18,8 @@ max|) (the joint nearest its limit moves most), kept as an option; it can push a
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 RULES = ("margin", "printed")
@@ -52,7 +54,8 @@ def shares(q: np.ndarray, delta: np.ndarray, lower: np.ndarray, upper: np.ndarra
     return frac * need[:, None] / s[None, :]
 
 
-def constraint_signs(sole_angle: callable, q0: np.ndarray, joints: list[int], *, h: float = 1e-6) -> np.ndarray:  # type: ignore[valid-type]
+def constraint_signs(sole_angle: Callable[[np.ndarray], np.ndarray], q0: np.ndarray, joints: list[int], *,
+                     h: float = 1e-6) -> np.ndarray:
     """s_i = d(sole angle)/d(q_i) at the pose ``q0`` by central differences (+1 / -1, rounded).
 
     ``sole_angle(q (M, J)) -> (M,)`` is the sole pitch (or roll) from the forward kinematics.

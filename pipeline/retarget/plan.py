@@ -497,8 +497,14 @@ def _flat_feet(model: RobotModel, q: np.ndarray, tr: _Traj, rule: str) -> tuple[
         for cols, which in ((cols_p, 0), (cols_r, 1)):
             rot = kin.sole_poses(model, q, base_pos=tr.pelvis)[s].rot
             tilt = chk.sole_tilt(rot)[which]
+
+            def angle(qq: np.ndarray, s: str = s, which: int = which) -> np.ndarray:
+                return chk.sole_tilt(kin.sole_poses(model, qq)[s].rot)[which]
+
+            # the constraint's signs from the FK at a walking pose (all +1 in the contracts' convention)
+            signs = flatfoot.constraint_signs(angle, q[q.shape[0] // 2], cols)
             q, n = flatfoot.compensate(q, tilt, tr.contact[s], model.lower, model.upper, columns=cols,
-                                       rule=rule, min_tilt_rad=0.0)
+                                       signs=signs, rule=rule, min_tilt_rad=0.0)
             total += n if np.abs(tilt[tr.contact[s]]).max(initial=0.0) > 1e-12 else 0
     return q, total
 
