@@ -77,8 +77,8 @@ def main() -> None:
             step = max(1, round(cfg.splice_step_s * new.rate_hz))
             i, j, _ = splice.find_splice(cur.cycle_q[a0:a1], new.cycle_q[b0:b1], weights=w, joint_range=rng_j,
                                          step=step)[0]
-            tq, tqd = splice.transition(cur.cycle_q[a0 + i], cur.cycle_qd[a0 + i], new.cycle_q[b0 + j:new.cycle_half],
-                                        new.cycle_qd[b0 + j:new.cycle_half], new.rate_hz)
+            tq, tqd = splice.transition(robot, cur.cycle_q[a0 + i - 1], cur.cycle_q[a0 + i],
+                                        new.cycle_q[b0 + j:new.cycle_half], new.rate_hz)
             splice.check_transition(robot, tq, tqd, new.support[new.cycle_start + b0 + j:new.cycle_start + new.cycle_half],
                                     cur.cycle_q[a0 + i] - new.cycle_q[b0 + j], rate_hz=new.rate_hz,
                                     velocity_safety=cfg.velocity_safety, min_zmp_margin_m=cfg.min_zmp_margin_m,
