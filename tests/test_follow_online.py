@@ -70,3 +70,20 @@ def test_needs_shoe_and_pelvis_markers() -> None:
         OnlineGait(["asis_l"], 120.0)
     with pytest.raises(ValueError, match="pelvis"):
         OnlineGait(["heel_l", "toe_l"], 120.0)
+
+
+def test_closing_step_predicts_standing_position(walk) -> None:  # type: ignore[no-untyped-def]
+    """While walking no closing is seen; after the closing step the prediction is within 3 cm of where the
+    pelvis comes to rest."""
+    t, rows, _ = walk
+    g = OnlineGait(MARKERS, 120.0)
+    first = None
+    for i in range(len(t)):
+        g.push(float(t[i]), rows[i])
+        if first is None and g.closing_position(0.35) is not None:
+            first = (float(t[i]), g.closing_position(0.35))
+    assert first is not None
+    t_close, pred = first
+    walking_end = max(s.next_lift_s for s in g.steps)
+    assert t_close > walking_end
+    assert pred == pytest.approx(float(np.mean(rows[-1, :4, 0])), abs=0.03)

@@ -59,6 +59,8 @@ class FollowConfig:
     closing_fraction: float = param(0.35, min=0.0, max=1.0,
                                     doc="both feet down closer than this x the step length = the person's closing "
                                         "step: the stop is planned for the predicted standing position")
+    closing_gap_m: float = param(0.05, unit="m", min=0.0, max=0.5,
+                                 doc="... and closer than this (a slowing person's walking double support is wider)")
     final_band_mm: float = param(10.0, unit="mm", min=0.0, doc="settled when |error| stays within this (PAPER: 10)")
     # splice and transition (PAPER 5.3)
     splice_step_s: float = param(0.01, unit="s", min=0.001, max=0.5, doc="spacing of the splice candidates searched")

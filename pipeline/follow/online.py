@@ -218,9 +218,11 @@ class OnlineGait:
         """The latest completed gait cycle (None before the first)."""
         return self.steps[-1] if self.steps else None
 
-    def closing_position(self, fraction: float) -> float | None:
+    def closing_position(self, fraction: float, max_gap_m: float = 0.05) -> float | None:
         """The person's predicted standing position [m] once both feet are down side by side (the same shoe
-        marker of both feet closer than ``fraction`` x the last step length) and the pelvis has slowed below
+        marker of both feet closer than ``fraction`` x the last step length and than ``max_gap_m``: a person
+        slowing down takes shorter steps, but the feet of a walking double support stay a step apart) and the
+        pelvis has slowed below
         half the last step's speed: the markers' mean x plus the pelvis offset over them measured at the
         standing start; None otherwise."""
         if not self.steps or any(not f.in_contact for f in self._feet.values()):
@@ -230,7 +232,7 @@ class OnlineGait:
         for k in (0, 1):
             xl, xr = self._mx["l"][k], self._mx["r"][k]
             if np.isfinite(xl) and np.isfinite(xr) and np.isfinite(self._over[k]):
-                if abs(xl - xr) >= fraction * self.steps[-1].step_length_m:
+                if abs(xl - xr) >= min(fraction * self.steps[-1].step_length_m, max_gap_m):
                     return None
                 return 0.5 * (xl + xr) + self._over[k]
         return None

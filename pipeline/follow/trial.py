@@ -391,7 +391,7 @@ def run_follow(
                 if j_p >= len(t_p):
                     stop_time, stop_target = t, online.position_m - d_ref
                     event(t, "capture ended: the person is taken as stopped")
-                elif (pred := online.closing_position(cfg.closing_fraction)) is not None:
+                elif (pred := online.closing_position(cfg.closing_fraction, cfg.closing_gap_m)) is not None:
                     stop_time, stop_target = t, max(pred, online.position_m) - d_ref
                     event(t, f"person closes the feet: predicted stop at x = {pred:.3f} m")
                 elif online.walking() or not (abs(online.speed_now_mps) < cfg.stop_speed_mps):
