@@ -290,10 +290,12 @@ def follow_error(log: pd.DataFrame, *, paper_max_mm: Sequence[float], paper_fina
         sid = log["sample_id"].astype(str).to_numpy()
         sid = np.where(log["sample_id"].isna().to_numpy() | np.isin(sid, ["None", "nan"]), "", sid)
         # a switch: one sample to another (the first sample after none is not a switch)
-        for i in np.flatnonzero((sid[1:] != sid[:-1]) & (sid[:-1] != "") & (sid[1:] != "")) + 1:
+        switches = np.flatnonzero((sid[1:] != sid[:-1]) & (sid[:-1] != "") & (sid[1:] != "")) + 1
+        for i in switches:
             for a in (ax, ax2):
                 a.axvline(t[i], color="tab:purple", lw=0.8, alpha=0.7)
-        ax.plot([], [], color="tab:purple", lw=0.8, label="sample switch")
+        if len(switches):
+            ax.plot([], [], color="tab:purple", lw=0.8, label="sample switch")
     ax.set_ylabel("error [mm]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper right")

@@ -133,7 +133,8 @@ def num(value: Any, src: str, *, scale: float = 1.0) -> str:
     if isinstance(value, (bool, np.bool_)):
         return f'<td data-src="{esc(src)}">{"yes" if value else "no"}</td>'
     if not _is_number(value):
-        return f'<td data-src="{esc(src)}">{esc(value)}</td>'
+        long = ' class="long"' if len(str(value)) > 40 else ""
+        return f'<td{long} data-src="{esc(src)}">{esc(value)}</td>'
     shown = fmt_number(float(value) * scale)
     extra = f' data-scale="{scale:g}"' if scale != 1.0 else ""
     return f'<td class="num" data-src="{esc(src)}"{extra}>{shown}</td>'
@@ -752,8 +753,13 @@ def library_page(layout: Layout, cfg: ReportConfig, written: Written, trials: Se
     else:
         cols = [c for c in ("sample_id", "source_trial", "reason") if c in rej] + \
             [c for c in rej.columns if c not in ("sample_id", "source_trial", "reason")]
-        rows = [[num(r[c], f"{rsrc}#rows/sample_id={r.get('sample_id')}/{c}") if _is_number(r[c]) else text_cell(r[c])
-                 for c in cols] for _, r in rej.iterrows()]
+        rows = []
+        for _, r in rej.iterrows():
+            sid = str(r.get("sample_id", ""))
+            rows.append([f"<td>{link(page_dir, layout.out / 'trials' / f'{sid}.html', sid)}</td>"
+                         if c == "sample_id" and sid in trials else
+                         num(r[c], f"{rsrc}#rows/sample_id={sid}/{c}") if _is_number(r[c]) else text_cell(r[c])
+                         for c in cols])
         body.append(table(cols, rows))
 
     body.append("<h2>Verification metrics</h2>")
