@@ -911,8 +911,18 @@ def index_page(trials: Sequence[str], follows: Sequence[str], layout: Layout, wr
     if not follows:
         body.append(missing("follow trials", layout.rel(layout.follow), "has none yet"))
     else:
-        body.append("<ul>" + "".join(f"<li>{link(page_dir, layout.out / 'following' / f'{f}.html', f)}</li>"
-                                      for f in follows) + "</ul>")
+        rows = []
+        for f in follows:
+            sp = layout.follow / f / "summary.json"
+            try:
+                summ = read_json(sp) if sp.is_file() else None
+            except WalklibError:
+                summ = None
+            src = layout.rel(sp)
+            rows.append([f"<td>{link(page_dir, layout.out / 'following' / f'{f}.html', f)}</td>"]
+                        + [num_at(summ, k, f"{src}#/{k}") for k in ("max_following_error_mm", "final_error_mm",
+                                                                     "switches", "fell", "saturated")])
+        body.append(table(["follow trial", "max error [mm]", "final error [mm]", "switches", "fell", "saturated"], rows))
     body.append("<h2>Recordings</h2>")
     rrds = sorted(layout.recordings.glob("*.rrd")) if layout.recordings.is_dir() else []
     if not rrds:
