@@ -13,7 +13,8 @@
   stance after a swing (medians over the stances);
 - ``stride_time_s`` (the paper's period): lift-off to the same foot's next lift-off;
   ``speed_mps = step_length_m / stride_time_s``: known at that next lift-off;
-- the person's position: the forward coordinate of the pelvis markers' centroid.
+- the person's position: the forward coordinate of the pelvis markers' centroid (a frame missing a marker
+  uses the others with their offsets from the centroid at the last complete frame, so no jump).
 
 Cost: a few dozen numpy scalar operations per frame (bench/bench_follower.py measures it against the
 480 Hz budget of 2.08 ms).
@@ -89,6 +90,7 @@ class OnlineGait:
         self.events: list[tuple[float, str, str]] = []   # (time, side, "toe_off" | "heel_strike")
         self.position_m = float("nan")
         self._pos_hist: deque[tuple[float, float]] = deque()
+        self._pelvis_off: list[float] | None = None
         self.speed_now_mps = float("nan")   # pelvis speed over the last second
         self.time_s = float("nan")
         self.n_frames = 0
@@ -105,9 +107,17 @@ class OnlineGait:
         self.time_s = t
         if self._t0 is None:
             self._t0 = t
-        xs = [v for v in (row[i, 0] for i in self._pelvis_idx) if v == v]  # v == v: not NaN
-        if xs:
+        xs = [float(row[i, 0]) for i in self._pelvis_idx]
+        seen = [v == v for v in xs]  # v == v: not NaN
+        if all(seen):
             self.position_m = sum(xs) / len(xs)
+            # each marker's offset from the centroid, so a frame missing one does not shift the position
+            self._pelvis_off = [v - self.position_m for v in xs]
+        elif any(seen):
+            off = self._pelvis_off or [0.0] * len(xs)  # never all seen (a marker absent): plain mean
+            est = [v - o for v, o, ok in zip(xs, off, seen, strict=True) if ok]
+            self.position_m = sum(est) / len(est)
+        if any(seen) and self.position_m == self.position_m:
             hist = self._pos_hist
             hist.append((t, self.position_m))
             while t - hist[0][0] > 1.0:
