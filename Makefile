@@ -43,7 +43,14 @@ $(INSTALLED): pyproject.toml
 ## build-library: ingest -> clean -> kinematics -> retarget -> verify -> library, for every capture in raw/
 # A trial that fails a stage does not stop the others (-k); the library is built from every trial that
 # got through verify, and the command fails at the end if any trial failed (listed in processed/failed/).
+# Two builds on one folder: the second refuses at once with a message (a lock on processed/.walklib.lock).
 build-library: $(INSTALLED)
+	@mkdir -p processed
+	@flock -n -E 75 processed/.walklib.lock $(MAKE) --no-print-directory _build-library; rc=$$?; \
+	  if [ $$rc -eq 75 ]; then echo "build-library: another build is running on processed/ (lock processed/.walklib.lock); try again when it ends"; fi; \
+	  exit $$rc
+
+_build-library:
 	@rm -rf processed/failed
 	@$(MAKE) --no-print-directory -k trials; rc=$$?; \
 	  $(MAKE) --no-print-directory library || exit $$?; \
@@ -122,6 +129,6 @@ $(LIBRARY): $(wildcard processed/verified/*.json) $(STAMPS)/library.stamp | $(IN
 reports/follow/%/summary.json: $(LIBRARY) $(STAMPS)/follow.stamp | $(INSTALLED)
 	$(WALKLIB) follow $(firstword $(wildcard raw/follow/$*.csv.gz raw/follow/$*.csv)) --library processed/library -o reports/follow/$*
 
-.PHONY: help setup build-library trials library test check follow recordings reports all bench lint clean FORCE
+.PHONY: help setup build-library _build-library trials library test check follow recordings reports all bench lint clean FORCE
 .SECONDARY:
 .DELETE_ON_ERROR:
