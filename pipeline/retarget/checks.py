@@ -10,8 +10,10 @@ those the checks measure:
 - the lowest point of each foot box (its four bottom corners) against the floor [m];
 - the ZMP margin: signed distance of the planned ZMP (the stored ``zmp_*`` columns) to the edge of the
   support polygon (the feet on the ground, from FK), positive inside [m]; and the same for the
-  multi-body ZMP of the stored trajectory (every link's mass and acceleration, from FK:
-  ``balance.robot_zmp``), which is what the robot's feet will feel if it tracks the joints;
+  multi-body ZMP of the stored joints (every link's mass and acceleration, from FK:
+  ``balance.robot_zmp``) with the base placed so that the stance feet stay where the plan has them,
+  which is what the robot's feet feel when it tracks the joints (joint errors move the trunk, not the
+  feet);
 - how far the FK soles are from the planned soles while on the ground (slip of the plan) [m].
 """
 
@@ -57,6 +59,22 @@ def foot_corners(pos: np.ndarray, rot: np.ndarray, length_m: float, width_m: flo
     return np.einsum("nij,kj->nki", rot, c) + pos[:, None, :]
 
 
+def _base_from_stance(df: pd.DataFrame, soles: dict[str, kin.Pose], contact: dict[str, np.ndarray],
+                      pelvis: np.ndarray, dt: float) -> np.ndarray:
+    """Base positions (N, 3) [m] that put the feet on the ground where the plan has them."""
+    from scipy.ndimage import uniform_filter1d
+
+    size = max(1, int(round(0.2 / dt)))
+    shift = np.zeros_like(pelvis)
+    weight = np.zeros(pelvis.shape[0])
+    for s in ("l", "r"):
+        planned = df[[f"sole_{s}_x_m", f"sole_{s}_y_m", f"sole_{s}_z_m"]].to_numpy(dtype=float)
+        w = uniform_filter1d(uniform_filter1d(contact[s].astype(float), size, mode="nearest"), size, mode="nearest")
+        shift += w[:, None] * (planned - soles[s].pos)
+        weight += w
+    return pelvis + shift / np.maximum(weight, 1e-9)[:, None]
+
+
 def check_sample(df: pd.DataFrame, model: RobotModel, thresholds: Thresholds = Thresholds()) -> dict[str, Any]:
     """Recompute every constraint of a sample frame (the processed/samples columns) with the robot FK.
 
@@ -99,8 +117,14 @@ def check_sample(df: pd.DataFrame, model: RobotModel, thresholds: Thresholds = T
     zmp_plan = df[["zmp_x_m", "zmp_y_m"]].to_numpy(dtype=float)
     margin_plan = balance.support_margins_of_soles(zmp_plan, soles, contact, model.foot_length_m, model.foot_width_m)
     com = kin.centre_of_mass(model, q, base_pos=pelvis)
-    zmp_mb = balance.robot_zmp(model, t, q, pelvis)
-    margin_mb = balance.support_margins_of_soles(zmp_mb, soles, contact, model.foot_length_m, model.foot_width_m)
+    # On the real (or simulated) robot the feet on the ground stay put and joint errors move the trunk
+    # instead: put the base where the stance feet are at their planned places (weights smoothed over
+    # 0.2 s, so that support changes do not themselves look like accelerations), then take the
+    # multi-body ZMP. Millimetre ripples of a fit at a few Hz show up here, not in the ideal base path.
+    base = _base_from_stance(df, soles, contact, pelvis, dt)
+    soles_b = kin.sole_poses(model, q, base_pos=base)
+    zmp_mb = balance.robot_zmp(model, t, q, base)
+    margin_mb = balance.support_margins_of_soles(zmp_mb, soles_b, contact, model.foot_length_m, model.foot_width_m)
     com_plan = df[["com_x_m", "com_y_m", "com_z_m"]].to_numpy(dtype=float)
 
     out.update({

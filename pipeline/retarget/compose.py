@@ -297,6 +297,7 @@ def _eval_series(coef: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.sin(np.pi * np.outer(u, k)) @ coef
 
 
+VERTICAL_FRACTION = 0.15  # share of the swing at each end where the foot moves only vertically
 SHAPE_TERMS = 6  # sine-series terms of the person's swing shapes: smooth, and enough for a swing's shape
 
 
@@ -306,16 +307,22 @@ def swing_profile(step: RobotStep, u: np.ndarray) -> tuple[np.ndarray, np.ndarra
     The person's shapes enter as a short sine series in u (infinitely smooth: a piecewise-linear
     shape would put acceleration spikes, and so ZMP spikes, into the swing leg), blended in with a
     sin^2(pi u) window, so that velocity and acceleration are zero at lift-off and landing whatever the
-    person's shape: the robot's sole leaves and meets the floor flat and at rest.
+    person's shape: the robot's sole leaves and meets the floor flat and at rest. The horizontal motion
+    happens in the middle (1 - 2 x VERTICAL_FRACTION) of the swing: the foot lifts and sets down
+    vertically (a foot that touches down a little early while still moving forward drags the CoP to its
+    edge in simulation).
     """
     u = np.clip(u, 0.0, 1.0)
-    mj = minimum_jerk(u)
     window = np.sin(np.pi * u) ** 2
     fine = np.linspace(0.0, 1.0, 1001)
+    # the foot moves horizontally only while it is clear of the floor: straight up first, straight down last
+    a = VERTICAL_FRACTION
+    uh = np.clip((u - a) / (1 - 2 * a), 0.0, 1.0)
+    mj = minimum_jerk(uh)
     if step.progress is not None:
         grid = np.linspace(0.0, 1.0, step.progress.size)
         coef = _sine_series(grid, step.progress - minimum_jerk(grid), SHAPE_TERMS)
-        prog = mj + _eval_series(coef, u) * window
+        prog = mj + _eval_series(coef, uh) * np.sin(np.pi * uh) ** 2
     else:
         prog = mj
     if step.lift is not None:
@@ -361,7 +368,7 @@ def sample_plan(plan: Plan, rate_hz: float) -> Timeline:
             sel = (t > st.lift_s) & (t < st.land_s)
             u = (t[sel] - st.lift_s) / (st.land_s - st.lift_s)
             prog, lift = swing_profile(st, u)
-            lat = minimum_jerk(u)
+            lat = minimum_jerk(np.clip((u - VERTICAL_FRACTION) / (1 - 2 * VERTICAL_FRACTION), 0.0, 1.0))
             soles[side][sel, 0] = st.start[0] + (st.end[0] - st.start[0]) * prog
             soles[side][sel, 1] = st.start[1] + (st.end[1] - st.start[1]) * lat
             soles[side][sel, 2] = st.height_m * lift

@@ -104,6 +104,8 @@ class RetargetConfig:
     fit_blend_s: float = param(0.2, unit="s", min=0.0, max=2.0, doc="cross-fade between segment fits")
     fit_max_frequency_hz: float = param(6.0, unit="Hz", min=0.1, max=100.0,
                                         doc="highest frequency a fit term may have (ripples move the ZMP)")
+    fit_max_sole_error_m: float = param(0.0002, unit="m", min=0.0, max=0.01,
+                                        doc="a fit is stored only if its stance soles stay this close to the plan")
     fit_compare: bool = param(True, doc="fit all three families (the table); false: only the chosen one")
     # checks
     max_sole_tilt_deg: float = param(0.5, unit="deg", min=0.0, max=10.0, doc="sole pitch/roll allowed in contact")
@@ -421,6 +423,12 @@ def retarget(
     report = chk.check_sample(frame, model, cfg.thresholds())
     stored = cfg.fit_family
     fallback_reason = ""
+    if report["passed"] and report["max_contact_sole_error_m"] > cfg.fit_max_sole_error_m:
+        # within the done-when limits, but a fit that puts a stance foot a fraction of a millimetre off
+        # lands it on a corner in simulation (the CoP goes to the foot's edge): keep the exact feet
+        report = dict(report, passed=False, reasons=[
+            f"fitted soles {report['max_contact_sole_error_m'] * 1000:.2f} mm from the plan in contact "
+            f"(fit_max_sole_error_m {cfg.fit_max_sole_error_m * 1000:.2f} mm)"])
     if not report["passed"]:
         fallback_reason = "; ".join(report["reasons"])
         frame_s = _frame(tr, q_smooth, model, zmp_plan)
