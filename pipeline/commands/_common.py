@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import sys
 import traceback
 from collections.abc import Callable, Sequence
@@ -95,13 +96,58 @@ def run_many(
     import joblib
 
     if backend == "dask":
-        from dask.distributed import Client  # optional dependency
-
-        with Client(scheduler), joblib.parallel_config(backend="dask"):
-            return list(joblib.Parallel()(joblib.delayed(_run_one)(job, s, d) for s, d in pairs))
+        return _run_dask(job, pairs, scheduler=str(scheduler), desc=desc)
     par = joblib.Parallel(n_jobs=jobs, return_as="generator")
     results = par(joblib.delayed(_run_one)(job, s, d) for s, d in pairs)
     return list(progress(results, desc=desc, total=len(pairs)))
+
+
+def _absolute_job(job: Callable[[Path, Path], Sequence[str] | None]) -> Callable[[Path, Path], Sequence[str] | None]:
+    """The job with its Path arguments (a ``functools.partial``'s, e.g. ``config_path``) made absolute."""
+    if not isinstance(job, functools.partial):
+        return job
+    args = tuple(p.absolute() if isinstance(p, Path) else p for p in job.args)
+    kw = {k: (v.absolute() if isinstance(v, Path) else v) for k, v in job.keywords.items()}
+    return functools.partial(job.func, *args, **kw)
+
+
+def _run_dask(
+    job: Callable[[Path, Path], Sequence[str] | None],
+    pairs: Sequence[tuple[Path, Path]],
+    *,
+    scheduler: str,
+    desc: str,
+) -> list[Outcome]:
+    """``run_many`` on a Dask cluster through joblib's dask backend (one task per file, every worker).
+
+    Workers may run in another directory (or on another machine sharing the file system at the same
+    paths), so the paths they get are absolute; the outcomes name the files as the caller did. The
+    outputs are the serial run's bytes: each job is the same pure function of its input file.
+    """
+    import joblib
+
+    try:
+        from dask.distributed import Client  # optional dependency (walklib[dev] pins it)
+    except ImportError as exc:
+        raise click.ClickException(f"--backend dask needs dask.distributed installed ({exc})") from None
+    try:
+        client = Client(scheduler)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise click.ClickException(f"cannot reach the dask scheduler at {scheduler}: {exc}") from None
+    remote_job = _absolute_job(job)
+    with client, joblib.parallel_config(backend="dask"):
+        par = joblib.Parallel(return_as="generator")  # n_jobs: the dask backend uses every worker thread
+        results = par(joblib.delayed(_run_one)(remote_job, s.absolute(), d.absolute()) for s, d in pairs)
+        done = list(progress(results, desc=desc, total=len(pairs)))
+    # the caller's spelling of each path (relative stays relative in messages and the summary)
+    out = []
+    for (s, d), o in zip(pairs, done, strict=True):
+        def spelt(text: str, s: Path = s, d: Path = d) -> str:
+            return text.replace(str(s.absolute()), str(s)).replace(str(d.absolute()), str(d))
+
+        out.append(Outcome(str(s), None if o.output is None else str(d), None if o.error is None else spelt(o.error),
+                           tuple(spelt(w) for w in o.warnings)))
+    return out
 
 
 def progress(it: Any, *, desc: str, total: int | None = None) -> Any:
