@@ -265,7 +265,8 @@ def run_follow(
     log_rows: list[tuple[float, float, float, float, str, str]] = []
     pending_events: list[str] = []
 
-    mode = "wait"   # wait -> lead -> walk -> final -> done
+    mode = "wait"   # wait -> lead -> walk (<-> paused) -> final
+    paused: tuple[int, Array, int] | None = None  # (cycle row held, posture, ramp rows)
     current: splice.Track | None = None
     boundary = "r"  # the kind of landing the plan ends at
     d_ref = cfg.set_distance_m
@@ -295,6 +296,23 @@ def run_follow(
         if cfg.target_scale == "robot" and leg and np.isfinite(leg) and leg > 0:
             return length * robot.legs["l"].leg_length_m / leg
         return length
+
+    def warp_rows(cur: splice.Track, start: int, n: int, down: bool) -> tuple[Array, Array]:
+        """n rows from cycle row ``start`` with the playback rate ramping 1 -> 0 (down) or 0 -> 1 (cosine):
+        covers n / 2 cycle rows, so the robot comes to rest (or starts again) smoothly in double support."""
+        tt = np.arange(n) / cur.rate_hz
+        tr_s = n / cur.rate_hz
+        if down:
+            f = 0.5 * (1 + np.cos(np.pi * tt / tr_s))
+            tau = tt / 2 + tr_s / (2 * np.pi) * np.sin(np.pi * tt / tr_s)
+        else:
+            f = 0.5 * (1 - np.cos(np.pi * tt / tr_s))
+            tau = tt / 2 - tr_s / (2 * np.pi) * np.sin(np.pi * tt / tr_s)
+        x = start + tau * cur.rate_hz
+        grid = np.arange(len(cur.cycle_q))
+        q = np.column_stack([np.interp(x, grid, cur.cycle_q[:, j]) for j in range(cur.cycle_q.shape[1])])
+        qd = np.column_stack([np.interp(x, grid, cur.cycle_qd[:, j]) for j in range(cur.cycle_q.shape[1])])
+        return q, qd * f[:, None]
 
     def switch_rows(cur: splice.Track, new: splice.Track, t: float) -> tuple[Array, Array] | None:
         """Rows from the present right-landing boundary to the new sample's left landing, or None."""
@@ -326,7 +344,8 @@ def run_follow(
         event(t, f"switch to {new.sample_id} rejected: {last}")
         return None
 
-    def stop_rows(cur: splice.Track, side: str, t: float) -> tuple[Array, Array, str] | None:
+    def stop_rows(cur: splice.Track, side: str, t: float, hold: tuple[int, Array] | None = None
+                  ) -> tuple[Array, Array, str] | None:
         """Rows that splice into a library sample's decelerating steps and stand the robot up where the
         predicted travel (odometry) is nearest the remaining distance; None = walk on half a cycle."""
         nonlocal stop_target
@@ -334,6 +353,8 @@ def run_follow(
         stop_target = max(stop_target, online.position_m - d_ref)  # the person crept further
         remaining = stop_target - robot_x
         win = cur.cycle_ds[0] if side == "r" else cur.cycle_ds[1]
+        if hold is not None:  # the robot stands still at row hold[0] of the window, posture hold[1]
+            win = (hold[0], hold[0] + 1)
         half_adv = float(cur.base_x[cur.cycle_start + cur.cycle_half] - cur.base_x[cur.cycle_start]) \
             if side == "r" else cur.cycle_advance_m - float(cur.base_x[cur.cycle_start + cur.cycle_half]
                                                               - cur.base_x[cur.cycle_start])
@@ -360,18 +381,21 @@ def run_follow(
                                        normalise=scfg.qc_normalise, step=step, top=3)
             for i, j, _qc in cands:
                 i0, j0 = win[0] + i, a + j
+                q_prev, q_0 = (hold[1], hold[1]) if hold is not None else (cur.cycle_q[i0 - 1], cur.cycle_q[i0])
                 try:
-                    tq, tqd = splice.transition(robot, cur.cycle_q[i0 - 1], cur.cycle_q[i0], tr.q[j0:end], tr.rate_hz)
+                    tq, tqd = splice.transition(robot, q_prev, q_0, tr.q[j0:end], tr.rate_hz)
                 except UnreachableError:
                     continue
-                chk = splice.check_transition(robot, tq, tqd, tr.support[j0:end], cur.cycle_q[i0] - tr.q[j0],
+                chk = splice.check_transition(robot, tq, tqd, tr.support[j0:end], q_0 - tr.q[j0],
                                               rate_hz=tr.rate_hz, velocity_safety=cfg.velocity_safety,
                                               min_zmp_margin_m=cfg.min_zmp_margin_m, stance=side)
                 if not chk.ok:
                     continue
                 transitions.append(chk)
-                q_rows = np.concatenate([cur.cycle_q[win[0]:i0], tq, tr.q[end:]])
-                qd_rows = np.concatenate([cur.cycle_qd[win[0]:i0], tqd, tr.qd[end:]])
+                lead_q = cur.cycle_q[win[0]:i0] if hold is None else cur.cycle_q[:0]
+                lead_qd = cur.cycle_qd[win[0]:i0] if hold is None else cur.cycle_qd[:0]
+                q_rows = np.concatenate([lead_q, tq, tr.q[end:]])
+                qd_rows = np.concatenate([lead_qd, tqd, tr.qd[end:]])
                 pred = float(cur.base_x[cur.cycle_start + i0] - cur.base_x[cur.cycle_start + win[0]]) \
                     + float(tr.base_x[-1] - tr.base_x[j0])
                 event(t, f"stop: decelerate with {tr.sample_id} (predicted travel {pred * 1000:.0f} mm of "
@@ -387,7 +411,7 @@ def run_follow(
                 online.push(float(t_p[j_p]), rows_p[j_p])
                 j_p += 1
             # the person's stop: no foot in the air, pelvis still, for stop_hold_s
-            if stop_time is None and online.steps and mode in ("walk", "final"):
+            if stop_time is None and online.steps and mode in ("walk", "paused", "final"):
                 if j_p >= len(t_p):
                     stop_time, stop_target = t, online.position_m - d_ref
                     event(t, "capture ended: the person is taken as stopped")
@@ -434,7 +458,17 @@ def run_follow(
                             d_ref = online.position_m - robot_x
                         event(t, f"following starts (set distance {d_ref * 1000:.0f} mm)")
                     planned = False
-                    if stop_time is not None:
+                    win0 = current.cycle_ds[0] if boundary == "r" else current.cycle_ds[1]
+                    n_ramp = (min(int(cfg.pause_ramp_s / dt), win0[1] - win0[0] - 2) // 2) * 2
+                    last = online.last_step
+                    if (stop_time is None and cfg.pause_speed_ratio > 0 and last is not None and n_ramp >= 20
+                            and not online.walking() and online.speed_now_mps < cfg.pause_speed_ratio * last.speed_mps):
+                        rq, rqd = warp_rows(current, win0[0], n_ramp, down=True)
+                        plan.append(rq, rqd)
+                        paused = (win0[0] + n_ramp // 2, rq[-1].copy(), n_ramp)
+                        mode, planned = "paused", True
+                        event(t, "person slowing down: the robot waits in double support")
+                    if not planned and stop_time is not None:
                         res = stop_rows(current, boundary, t)
                         if res is not None:
                             plan.append(res[0], res[1])
@@ -475,6 +509,29 @@ def run_follow(
                     elif not planned:
                         plan.append(current.cycle_q[current.cycle_half:], current.cycle_qd[current.cycle_half:])
                         boundary = "r"
+                elif mode == "paused":
+                    assert current is not None and paused is not None
+                    hold_i, hold_q, n_ramp = paused
+                    res = stop_rows(current, boundary, t, hold=(hold_i, hold_q)) if stop_time is not None else None
+                    last = online.last_step
+                    if res is not None:
+                        plan.append(res[0], res[1])
+                        current = tracks[res[2]]
+                        mode, paused = "final", None
+                    elif stop_time is not None or (
+                            last is not None and online.speed_now_mps >= cfg.pause_speed_ratio * last.speed_mps):
+                        # the person has stopped (and standing here is not the best stop), or walks on at
+                        # their latest step's pace (a closing or slower step alone does not end the wait)
+                        rq, rqd = warp_rows(current, hold_i, n_ramp, down=False)
+                        w_start = hold_i - n_ramp // 2
+                        end = current.cycle_half if boundary == "r" else current.cycle_len
+                        plan.append(rq, rqd)
+                        plan.append(current.cycle_q[w_start + n_ramp:end], current.cycle_qd[w_start + n_ramp:end])
+                        boundary = "l" if boundary == "r" else "r"
+                        mode, paused = "walk", None
+                        event(t, "robot walks on")
+                    else:
+                        plan.append(np.repeat(hold_q[None, :], 100, axis=0), np.zeros((100, len(hold_q))))
                 elif mode == "final":
                     if final_end is None:
                         final_end = t
@@ -494,7 +551,7 @@ def run_follow(
                     fell_reason = f"base height {h:.3f} m below {vcfg.fall_base_height_ratio:g} x start"
                 elif sim.other_contact():
                     fell_reason = "a link other than a foot touched the ground"
-                err = error_now(t) if mode in ("walk", "final") else float("nan")
+                err = error_now(t) if mode in ("walk", "paused", "final") else float("nan")
                 log_rows.append((t, online.position_m, robot_x, err * 1000.0,
                                  current.sample_id if current is not None else "", "; ".join(pending_events)))
                 pending_events.clear()
