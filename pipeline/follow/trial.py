@@ -373,12 +373,13 @@ def run_follow(
             return None
         order = np.argsort(np.abs(remaining - travel))
         step = max(1, int(round(cfg.splice_step_s / dt)))
-        for k in order[:6]:
+        best: tuple[float, Array, Array, str, float, splice.TransitionCheck] | None = None
+        for k in order[:8]:
             _trv, tr, a, b = options[int(k)]
             nxt = [d for d in tr.ds if d[0] > a]
             end = nxt[0][0] if nxt else len(tr.q)
             cands = splice.find_splice(cur.cycle_q[win[0]:win[1]], tr.q[a:b], weights=w_qc, joint_range=jrange,
-                                       normalise=scfg.qc_normalise, step=step, top=3)
+                                       normalise=scfg.qc_normalise, step=step, top=2)
             for i, j, _qc in cands:
                 i0, j0 = win[0] + i, a + j
                 q_prev, q_0 = (hold[1], hold[1]) if hold is not None else (cur.cycle_q[i0 - 1], cur.cycle_q[i0])
@@ -391,17 +392,26 @@ def run_follow(
                                               min_zmp_margin_m=cfg.min_zmp_margin_m, stance=side)
                 if not chk.ok:
                     continue
-                transitions.append(chk)
                 lead_q = cur.cycle_q[win[0]:i0] if hold is None else cur.cycle_q[:0]
                 lead_qd = cur.cycle_qd[win[0]:i0] if hold is None else cur.cycle_qd[:0]
                 q_rows = np.concatenate([lead_q, tq, tr.q[end:]])
                 qd_rows = np.concatenate([lead_qd, tqd, tr.qd[end:]])
-                pred = float(cur.base_x[cur.cycle_start + i0] - cur.base_x[cur.cycle_start + win[0]]) \
-                    + float(tr.base_x[-1] - tr.base_x[j0])
-                event(t, f"stop: decelerate with {tr.sample_id} (predicted travel {pred * 1000:.0f} mm of "
-                         f"{remaining * 1000:.0f} mm remaining)")
-                return q_rows, qd_rows, tr.sample_id
-        return None
+                # predicted travel: odometry of exactly these rows (the transition's own travel included)
+                sup = np.concatenate([cur.support[cur.cycle_start + win[0]:cur.cycle_start + i0]
+                                      if hold is None else np.array([], dtype=str), tr.support[j0:]])
+                pred = float(splice.odometry(robot, q_rows, sup)[-1]) if len(sup) == len(q_rows) else \
+                    float(tr.base_x[-1] - tr.base_x[j0])
+                cost = abs(remaining - pred)
+                if best is None or cost < best[0]:
+                    best = (cost, q_rows, qd_rows, tr.sample_id, pred, chk)
+                break
+        if best is None:
+            return None
+        _c, q_rows, qd_rows, sid, pred, chk = best
+        transitions.append(chk)
+        event(t, f"stop: decelerate with {sid} (predicted travel {pred * 1000:.0f} mm of "
+                 f"{remaining * 1000:.0f} mm remaining)")
+        return q_rows, qd_rows, sid
 
     try:
         for k in range(n_steps):
