@@ -95,7 +95,7 @@ clean:
 # --- config stamps: a stage reruns when its own section (or its data files) changed --------------------
 $(STAMPS)/%.stamp: FORCE | $(INSTALLED)
 	@mkdir -p $(STAMPS)
-	@$(WALKLIB) config stamp $* -o $@ $(STAMP_EXTRA_$*)
+	@$(WALKLIB) config stamp $* --config $(CONFIG) -o $@ $(STAMP_EXTRA_$*)
 STAMP_EXTRA_ingest := --extra configs/markers
 STAMP_EXTRA_retarget := --extra configs/robots
 STAMP_EXTRA_verify := --extra configs/robots
@@ -107,24 +107,24 @@ failed = { rm -f $@; mkdir -p processed/failed; echo "  $(notdir $@): $(1) faile
 # --- per-trial chain ----------------------------------------------------------------------------------
 define capture_rule
 processed/ingested/$(call trial,$(1)).parquet: $(1) $(STAMPS)/ingest.stamp | $(INSTALLED)
-	$(WALKLIB) ingest $$< -o $$@ || $$(call failed,ingest)
+	$(WALKLIB) ingest $$< --config $(CONFIG) -o $$@ || $$(call failed,ingest)
 endef
 $(foreach c,$(CAPTURES),$(eval $(call capture_rule,$(c))))
 
 processed/tracks/%.parquet: processed/ingested/%.parquet $(STAMPS)/clean.stamp | $(INSTALLED)
-	$(WALKLIB) clean $< -o $@ || $(call failed,clean)
+	$(WALKLIB) clean $< --config $(CONFIG) -o $@ || $(call failed,clean)
 
 processed/kinematics/%.parquet: processed/tracks/%.parquet $(STAMPS)/kinematics.stamp | $(INSTALLED)
-	$(WALKLIB) kinematics $< -o $@ || $(call failed,kinematics)
+	$(WALKLIB) kinematics $< --config $(CONFIG) -o $@ || $(call failed,kinematics)
 
 processed/samples/%.parquet: processed/kinematics/%.parquet $(STAMPS)/retarget.stamp | $(INSTALLED)
-	$(WALKLIB) retarget $< -o $@ || $(call failed,retarget)
+	$(WALKLIB) retarget $< --config $(CONFIG) -o $@ || $(call failed,retarget)
 
 processed/verified/%.json: processed/samples/%.parquet $(STAMPS)/verify.stamp | $(INSTALLED)
-	$(WALKLIB) verify $< -o $@ || $(call failed,verify)
+	$(WALKLIB) verify $< --config $(CONFIG) -o $@ || $(call failed,verify)
 
 $(LIBRARY): $(wildcard processed/verified/*.json) $(STAMPS)/library.stamp | $(INSTALLED)
-	$(WALKLIB) library processed/verified -o processed/library
+	$(WALKLIB) library processed/verified --config $(CONFIG) -o processed/library
 
 reports/follow/%/summary.json: $(LIBRARY) $(STAMPS)/follow.stamp | $(INSTALLED)
 	$(WALKLIB) follow $(firstword $(wildcard raw/follow/$*.csv.gz raw/follow/$*.csv)) --library processed/library -o reports/follow/$*
