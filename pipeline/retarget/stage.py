@@ -7,8 +7,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from pipeline.config import as_dict, load_section, section_sha256
-from pipeline.errors import InputError
+from pipeline.config import DEFAULT_CONFIG, as_dict, load_section, section_sha256
+from pipeline.errors import ConfigError, InputError
 from pipeline.io.artifacts import provenance, read_json, read_parquet, sha256_file, trial_id, write_parquet
 from pipeline.retarget.plan import RetargetConfig, retarget
 from pipeline.robot.model import load_robot
@@ -36,7 +36,15 @@ def retarget_file(src: Path, dst: Path, *, config_path: Path | str | None = None
     src, dst = Path(src), Path(dst)
     tid = trial_id(src)
     cfg = load_config(config_path)
-    model = load_robot(robot or cfg.robot)
+    try:
+        model = load_robot(robot or cfg.robot)
+    except ConfigError as exc:
+        if exc.key != "<file>" or not str(exc.reason).endswith("not found"):
+            raise
+        # a missing robot file is a wrong [retarget] robot (or --robot): name that key, not "<file>"
+        key = "--robot" if robot else "retarget.robot"
+        raise ConfigError(config_path or DEFAULT_CONFIG, key, f"robot {robot or cfg.robot!r}: {exc.path} not found "
+                          "(a name in configs/robots/ or a robot TOML path)") from None
     jpath = kinematics_json_path(src)
     if not jpath.exists():
         raise InputError(src, f"the kinematics JSON {jpath.name} is not beside it")

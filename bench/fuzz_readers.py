@@ -1,0 +1,381 @@
+"""Fuzz every capture reader: mutated real and synthetic files must read, or fail with an InputError.
+
+Seeds: short synthetic captures (``walklib synth`` at a low rate) written as PhaseSpace wide CSV (plain and
+gzip), long CSV, MHAD text and TRC; and the real captures of ../shared/data (TRC files cut to their first
+rows, C3D files cut to their first frames with ezc3d, PhaseSpace's parameterless C3D sample as is). Each
+case applies 1-3 mutations (truncate, flip or overwrite bytes, insert bytes, delete/duplicate/swap lines,
+replace a cell with garbage/NaN/Inf/huge numbers/empty, change a header count, shuffle frames) and runs
+the whole ingest job (``pipeline.commands.ingest.ingest_file``: read, marker set, ingest, write) on it.
+
+Outcomes: ``passed`` (an output was written), ``input_error`` (an InputError whose message starts with the
+file name), ``unhandled`` (anything else: a bug; the case is printed). Every ``mutate`` decision comes from
+a ``choose(n) -> int in [0, n)`` callable, so hypothesis (tests/test_fuzz_readers.py) can draw and shrink
+the same mutations this script draws at random.
+
+Run: ``.venv/bin/python bench/fuzz_readers.py --cases 10000 [--seed 0]`` (prints tried / InputError /
+passed / unhandled, with the share of InputErrors that name a position; writes bench/out/fuzz_readers.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import io
+import json
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+Choose = Callable[[int], int]
+
+GARBAGE = ("", "nan", "NaN", "inf", "-inf", "1e309", "-1e309", "1e300", "-1e300", "9" * 40, "abc", "1,2",
+           "0x1F", "1e", "--1", "\t", " ", "nul\x01", "∞", "0", "-0", "1.5.2", "'", '"', "#", "1e-320", "nan(ind)")
+
+
+# --- seeds ----------------------------------------------------------------------------------------------
+def _wide_rows(path: Path, n_rows: int) -> list[str]:
+    lines = gzip.decompress(path.read_bytes()).decode().splitlines()
+    return lines[: n_rows + 1]
+
+
+def _to_long(wide: list[str]) -> str:
+    head = wide[0].split(",")
+    leds = sorted({int(c.split("_")[0]) for c in head[2:]})
+    out = ["frame,time,id,x,y,z,cond"]
+    for ln in wide[1:]:
+        v = dict(zip(head, ln.split(","), strict=True))
+        for led in leds:
+            out.append(",".join([v["frame"], v["time_s"], str(led)] + [v[f"{led}_{a}"] for a in ("x", "y", "z", "cond")]))
+    return "\n".join(out) + "\n"
+
+
+def _to_mhad(wide: list[str]) -> str:
+    head = wide[0].split(",")
+    leds = sorted({int(c.split("_")[0]) for c in head[2:]})
+    out = []
+    for ln in wide[1:]:
+        v = dict(zip(head, ln.split(","), strict=True))
+        xyz = [v[f"{led}_{a}"] if float(v[f"{led}_cond"]) > 0 else "0" for led in leds for a in "xyz"]
+        ts = 1_300_000_000.0 + float(v["time_s"])
+        out.append(" ".join([*xyz, v["frame"], f"{ts:.6f}"]))
+    return "\n".join(out) + "\n"
+
+
+def _to_trc(wide: list[str], rate_hz: float) -> str:
+    head = wide[0].split(",")
+    leds = sorted({int(c.split("_")[0]) for c in head[2:]})
+    n = len(wide) - 1
+    lines = ["PathFileType\t4\t(X/Y/Z)\tsynth.trc",
+             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+             f"{rate_hz:g}\t{rate_hz:g}\t{n}\t{len(leds)}\tmm\t{rate_hz:g}\t1\t{n}",
+             "Frame#\tTime\t" + "\t\t\t".join(f"LED{led}" for led in leds),
+             "\t\t" + "\t".join(f"{a}{k + 1}" for k in range(len(leds)) for a in "XYZ"), ""]
+    for ln in wide[1:]:
+        v = dict(zip(head, ln.split(","), strict=True))
+        xyz = [v[f"{led}_{a}"] if float(v[f"{led}_cond"]) > 0 else "" for led in leds for a in "xyz"]
+        lines.append("\t".join([str(int(v["frame"]) + 1), v["time_s"], *xyz]))
+    return "\n".join(lines) + "\n"
+
+
+def _cut_trc(path: Path, n_rows: int) -> bytes:
+    """The header and ``n_rows`` rows from the middle of the file (some start with every marker unseen)."""
+    lines = path.read_bytes().splitlines(keepends=True)
+    head = 6 if not lines[5].strip() else 5
+    mid = head + max(0, (len(lines) - head - n_rows) // 2)
+    return b"".join(lines[:head] + lines[mid: mid + n_rows])
+
+
+def _cut_c3d(src: Path, dst: Path, n_frames: int) -> bytes:
+    import ezc3d
+    import numpy as np
+
+    c = ezc3d.c3d(str(src), extract_forceplat_data=False)
+    n_all = c["data"]["points"].shape[2]
+    sl = slice(max(0, (n_all - n_frames) // 2), max(0, (n_all - n_frames) // 2) + n_frames)  # middle frames
+    pts = c["data"]["points"][:, :, sl]
+    labels = list(c["parameters"]["POINT"]["LABELS"]["value"])[: pts.shape[1]]
+    out = ezc3d.c3d()
+    out["parameters"]["POINT"]["RATE"]["value"] = [float(c["parameters"]["POINT"]["RATE"]["value"][0])]
+    out["parameters"]["POINT"]["LABELS"]["value"] = labels
+    out["parameters"]["POINT"]["UNITS"]["value"] = list(c["parameters"]["POINT"]["UNITS"]["value"])
+    if "ANGLES" in c["parameters"]["POINT"]:
+        out.add_parameter("POINT", "ANGLES", list(c["parameters"]["POINT"]["ANGLES"]["value"]))
+    out["data"]["points"] = np.ascontiguousarray(pts)
+    m, n = pts.shape[1], pts.shape[2]
+    out["data"]["meta_points"] = {"residuals": np.ascontiguousarray(c["data"]["meta_points"]["residuals"][:, :, sl]),
+                                  "camera_masks": np.zeros((7, m, n), dtype=bool)}
+    out.write(str(dst))
+    return dst.read_bytes()
+
+
+def build_seeds(folder: Path, shared_data: Path | None, *, n_rows: int = 60, rate_hz: float = 30.0) -> dict[str, bytes]:
+    """File name -> bytes of every seed capture (the name's suffix chooses the reader)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    synth = folder / "synth.csv.gz"
+    if not synth.exists():
+        subprocess.run([str(ROOT / ".venv" / "bin" / "walklib"), "synth", "-o", str(synth), "--rate-hz", str(rate_hz),
+                        "--seed", "3", "--occlusion", "medium"], check=True, capture_output=True)
+    wide = _wide_rows(synth, n_rows)
+    seeds: dict[str, bytes] = {
+        "wide.csv": ("# rate_hz = 30\n" + "\n".join(wide) + "\n").encode(),
+        "long.csv": _to_long(wide).encode(),
+        "mhad.txt": _to_mhad(wide).encode(),
+        "synth.trc": _to_trc(wide, rate_hz).encode(),
+    }
+    seeds["wide.csv.gz"] = gzip.compress(seeds["wide.csv"], mtime=0)
+    if shared_data is not None and shared_data.is_dir():
+        for rel in ("opensim-core/markers_walk.trc", "opensim-core/dataWithBlanksForMissingMarkers.trc",
+                    "btkdata/Gait.trc", "nimblephysics/opencap_subject4_walking1.trc"):
+            p = shared_data / rel
+            if p.is_file():
+                seeds[f"real_{p.stem}.trc"] = _cut_trc(p, n_rows)
+        for rel in ("opensim-core/walking2.c3d", "btkdata/PiG_Motion-FlatFoot-Full.c3d"):
+            p = shared_data / rel
+            if p.is_file():
+                seeds[f"real_{p.stem}.c3d"] = _cut_c3d(p, folder / f"cut_{p.name}", n_rows)
+        p = shared_data / "btkdata" / "phasespace_sample.c3d"
+        if p.is_file():
+            seeds["real_phasespace_sample.c3d"] = p.read_bytes()
+    return seeds
+
+
+# --- mutations ------------------------------------------------------------------------------------------
+def _lines(data: bytes) -> list[bytes]:
+    return data.split(b"\n")
+
+
+def _join(lines: list[bytes]) -> bytes:
+    return b"\n".join(lines)
+
+
+def _m_truncate(d: bytes, c: Choose) -> bytes:
+    return d[: c(len(d) + 1)]
+
+
+def _m_flip(d: bytes, c: Choose) -> bytes:
+    if not d:
+        return d
+    b = bytearray(d)
+    # half the flips land in the first 2 kB (headers, C3D parameters), where they do the most damage
+    i = c(min(len(b), 2048)) if c(2) else c(len(b))
+    b[i] ^= 1 << c(8)
+    return bytes(b)
+
+
+def _m_overwrite(d: bytes, c: Choose) -> bytes:
+    if not d:
+        return d
+    b = bytearray(d)
+    i = c(min(len(b), 2048)) if c(2) else c(len(b))
+    for k in range(1 + c(4)):
+        if i + k < len(b):
+            b[i + k] = (0x00, 0xFF, 0x7F, 0x80, 0x20, 0x2C, 0x0A, 0x09, c(256))[c(9)]
+    return bytes(b)
+
+
+def _m_insert(d: bytes, c: Choose) -> bytes:
+    i = c(len(d) + 1)
+    chunk = (b",", b"\n", b"\t", b"\x00", b"#", b" ", b"-", b"\r\n", b"\xff\xfe", b"e9")[c(10)]
+    return d[:i] + chunk + d[i:]
+
+
+def _m_delete_line(d: bytes, c: Choose) -> bytes:
+    ls = _lines(d)
+    del ls[c(len(ls))]
+    return _join(ls)
+
+
+def _m_duplicate_line(d: bytes, c: Choose) -> bytes:
+    ls = _lines(d)
+    i = c(len(ls))
+    ls.insert(i, ls[i])
+    return _join(ls)
+
+
+def _m_swap_lines(d: bytes, c: Choose) -> bytes:
+    ls = _lines(d)
+    i, j = c(len(ls)), c(len(ls))
+    ls[i], ls[j] = ls[j], ls[i]
+    return _join(ls)
+
+
+def _m_shuffle_frames(d: bytes, c: Choose) -> bytes:
+    ls = _lines(d)
+    if len(ls) < 4:
+        return d
+    i = 1 + c(len(ls) - 2)
+    k = min(len(ls) - i, 2 + c(6))
+    block = ls[i:i + k]
+    block = block[c(len(block)):] + block[: c(len(block))]  # a rotation (a reorder, maybe drop/dup)
+    return _join(ls[:i] + block + ls[i + k:])
+
+
+def _split_cells(line: bytes) -> tuple[list[bytes], bytes]:
+    for sep in (b",", b"\t", b" "):
+        if sep in line:
+            return line.split(sep), sep
+    return [line], b","
+
+
+def _m_cell(d: bytes, c: Choose) -> bytes:
+    ls = _lines(d)
+    i = c(len(ls))
+    cells, sep = _split_cells(ls[i])
+    j = c(len(cells))
+    cells[j] = GARBAGE[c(len(GARBAGE))].encode()
+    ls[i] = sep.join(cells)
+    return _join(ls)
+
+
+def _m_cells_column(d: bytes, c: Choose) -> bytes:
+    """The same column of many rows becomes NaN/Inf/huge (a marker gone wild)."""
+    ls = _lines(d)
+    val = (b"nan", b"inf", b"1e300", b"-1e300", b"0", b"1e18")[c(6)]
+    j = c(60)
+    start = c(len(ls))
+    for i in range(start, min(len(ls), start + 1 + c(200))):
+        cells, sep = _split_cells(ls[i])
+        if j < len(cells):
+            cells[j] = val
+            ls[i] = sep.join(cells)
+    return _join(ls)
+
+
+def _m_header_count(d: bytes, c: Choose) -> bytes:
+    """Change a number in the first lines (TRC NumFrames/NumMarkers/DataRate, a comment's rate, a frame)."""
+    ls = _lines(d)
+    i = c(min(len(ls), 6))
+    cells, sep = _split_cells(ls[i])
+    j = c(len(cells))
+    cells[j] = (b"0", b"-1", b"1", b"99999999", b"3.5", b"nan", b"", b"1e400")[c(8)]
+    ls[i] = sep.join(cells)
+    return _join(ls)
+
+
+def _m_drop_header_field(d: bytes, c: Choose) -> bytes:
+    ls = _lines(d)
+    i = c(min(len(ls), 5))
+    cells, sep = _split_cells(ls[i])
+    if len(cells) > 1:
+        del cells[c(len(cells))]
+    ls[i] = sep.join(cells)
+    return _join(ls)
+
+
+TEXT_MUTATIONS = (_m_truncate, _m_flip, _m_overwrite, _m_insert, _m_delete_line, _m_duplicate_line, _m_swap_lines,
+                  _m_shuffle_frames, _m_cell, _m_cells_column, _m_header_count, _m_drop_header_field)
+BINARY_MUTATIONS = (_m_truncate, _m_flip, _m_overwrite, _m_insert)
+
+
+def mutate(name: str, data: bytes, choose: Choose) -> tuple[bytes, list[str]]:
+    """Apply 1-3 mutations to a seed; gzip seeds are mutated either compressed or decompressed."""
+    applied: list[str] = []
+    gz = name.endswith(".gz")
+    inner = gz and choose(4) > 0
+    if inner:
+        data = gzip.decompress(data)
+    binary = name.endswith(".c3d") or (gz and not inner)
+    ops = BINARY_MUTATIONS if binary else TEXT_MUTATIONS
+    for _ in range(1 + choose(3)):
+        op = ops[choose(len(ops))]
+        data = op(data, choose)
+        applied.append(op.__name__[3:])
+    if inner:
+        data = gzip.compress(data, mtime=0)
+        applied.append("regzip")
+    return data, applied
+
+
+# --- running a case -------------------------------------------------------------------------------------
+def run_case(path: Path, out_dir: Path, config_path: Path) -> tuple[str, str | None]:
+    """('passed' | 'input_error' | 'bad_message' | 'unhandled', detail). Runs the whole ingest job."""
+    from pipeline.commands.ingest import ingest_file
+    from pipeline.errors import InputError
+
+    dst = out_dir / "out.parquet"
+    try:
+        ingest_file(path, dst, config_path=config_path, marker_set=None)
+    except InputError as exc:
+        msg = str(exc)
+        if not msg.startswith(str(path)):
+            return "bad_message", msg
+        positioned = exc.line is not None or exc.frame is not None or exc.marker is not None or "offset" in msg
+        return "input_error", "positioned" if positioned else msg
+    except Exception as exc:  # noqa: BLE001 - this is what the fuzzer looks for
+        tb = traceback.extract_tb(exc.__traceback__)[-1]
+        return "unhandled", f"{type(exc).__name__}: {exc} (at {Path(tb.filename).name}:{tb.lineno})"
+    finally:
+        if dst.exists():
+            dst.unlink()
+    return "passed", None
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=10000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--shared-data", type=Path, default=ROOT.parent / "shared" / "data")
+    args = ap.parse_args()
+    import warnings
+
+    warnings.simplefilter("ignore")
+    # the fuzzer tests reading, not durability: skip the fsyncs of the atomic writes (they dominate the time)
+    os.fsync = lambda fd: None  # type: ignore[assignment]
+    config_path = ROOT / "configs" / "pipeline.toml"
+    rng = random.Random(args.seed)
+    with tempfile.TemporaryDirectory(prefix="walklib-fuzz-") as td:
+        tmp = Path(td)
+        seeds = build_seeds(tmp / "seeds", args.shared_data)
+        names = sorted(seeds)
+        counts: Counter[str] = Counter()
+        per_seed: dict[str, Counter[str]] = {n: Counter() for n in names}
+        unplaced: Counter[str] = Counter()
+        unhandled: list[dict[str, object]] = []
+        t0 = time.monotonic()
+        for k in range(args.cases):
+            name = names[k % len(names)]
+            data, ops = mutate(name, seeds[name], rng.randrange)
+            case = tmp / "case" / name
+            case.parent.mkdir(exist_ok=True)
+            case.write_bytes(data)
+            outcome, detail = run_case(case, tmp, config_path)
+            counts[outcome] += 1
+            per_seed[name][outcome] += 1
+            if outcome == "input_error" and detail != "positioned":
+                unplaced[str(detail).split(": ", 1)[-1][:60]] += 1
+            if outcome in ("unhandled", "bad_message"):
+                keep = tmp.parent / f"walklib-fuzz-case-{args.seed}-{k}-{name}"
+                keep.write_bytes(data)
+                unhandled.append({"case": k, "seed_file": name, "mutations": ops, "error": detail, "kept": str(keep)})
+                print(f"case {k} ({name}, {'+'.join(ops)}): {outcome}: {detail} [kept {keep}]", flush=True)
+        wall = time.monotonic() - t0
+    n_err = counts["input_error"]
+    print(f"\ncases tried: {args.cases} over {len(names)} seed files ({wall:.0f} s)")
+    print(f"  raised InputError: {n_err} ({n_err - sum(unplaced.values())} naming a line/frame/marker/offset; "
+          "the rest are whole-file problems)")
+    print(f"  passed (output written): {counts['passed']}")
+    print(f"  InputError not naming the file: {counts['bad_message']}")
+    print(f"  unhandled exceptions: {counts['unhandled']}")
+    print("  whole-file InputErrors, most common: " + "; ".join(f"{m} ({n})" for m, n in unplaced.most_common(6)))
+    out = ROOT / "bench" / "out"
+    out.mkdir(exist_ok=True)
+    (out / "fuzz_readers.json").write_text(json.dumps({
+        "cases": args.cases, "seed": args.seed, "wall_s": wall, "counts": dict(counts),
+        "per_seed": {n: dict(c) for n, c in per_seed.items()}, "unhandled": unhandled,
+        "whole_file_errors": dict(unplaced.most_common(20)),
+    }, indent=2, sort_keys=True) + "\n")
+    return 1 if counts["unhandled"] or counts["bad_message"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""Property-based tests of every capture reader over mutated real and synthetic files (bench/fuzz_readers.py).
+
+Each case runs the whole ingest job on a mutated seed: it writes an output, or raises an InputError whose
+message starts with the file name. Anything else is a bug. The 10,000-case run is
+``.venv/bin/python bench/fuzz_readers.py --cases 10000``; here a few hundred cases, derandomised.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from pipeline.commands.ingest import ingest_file
+from pipeline.errors import InputError
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+import fuzz_readers  # noqa: E402
+
+SEED_NAMES = ("wide.csv", "wide.csv.gz", "long.csv", "mhad.txt", "synth.trc", "real_markers_walk.trc",
+              "real_dataWithBlanksForMissingMarkers.trc", "real_Gait.trc", "real_opencap_subject4_walking1.trc",
+              "real_walking2.c3d", "real_PiG_Motion-FlatFoot-Full.c3d", "real_phasespace_sample.c3d")
+FUZZ = settings(max_examples=8, deadline=None, derandomize=True, database=None,
+                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
+                                       HealthCheck.data_too_large])
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _no_fsync() -> object:
+    """These tests are about reading: the fsyncs of the atomic writes only cost time here."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("os.fsync", lambda fd: None)
+        yield
+
+
+@pytest.fixture(scope="session")
+def seeds(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> dict[str, bytes]:
+    return fuzz_readers.build_seeds(tmp_path_factory.mktemp("seeds"), shared_data)
+
+
+def test_seeds_read_cleanly(seeds: dict[str, bytes], tmp_path: Path, config_path: Path) -> None:
+    """Every unmutated seed ingests (so the mutations, not the seeds, cause the failures)."""
+    assert set(SEED_NAMES) <= set(seeds)
+    for name in SEED_NAMES:
+        p = tmp_path / name
+        p.write_bytes(seeds[name])
+        assert fuzz_readers.run_case(p, tmp_path, config_path) == ("passed", None), name
+
+
+@pytest.mark.parametrize("name", SEED_NAMES)
+@FUZZ
+@given(data=st.data())
+def test_mutated_capture_reads_or_raises_input_error(name: str, seeds: dict[str, bytes], tmp_path: Path,
+                                                      config_path: Path, data: st.DataObject) -> None:
+    """A mutated capture gives an output or an InputError naming the file; never another exception."""
+    mutated, ops = fuzz_readers.mutate(name, seeds[name], lambda n: data.draw(st.integers(0, n - 1)))
+    p = tmp_path / "case" / name
+    p.parent.mkdir(exist_ok=True)
+    p.write_bytes(mutated)
+    outcome, detail = fuzz_readers.run_case(p, tmp_path, config_path)
+    assert outcome in ("passed", "input_error"), f"{'+'.join(ops)}: {outcome}: {detail}"
+
+
+@pytest.mark.parametrize(("name", "row"), [("wide.csv", 5), ("long.csv", 30), ("mhad.txt", 7), ("synth.trc", 12),
+                                           ("real_markers_walk.trc", 9)])
+@pytest.mark.parametrize("garbage", ["abc", "1.5.2", "0x1F"])
+def test_garbage_cell_names_its_line(name: str, row: int, garbage: str, seeds: dict[str, bytes], tmp_path: Path,
+                                     config_path: Path) -> None:
+    """A non-number in a data cell is an InputError naming the file and that cell's line."""
+    lines = seeds[name].decode().split("\n")
+    sep = "," if "," in lines[row] else "\t" if "\t" in lines[row] else " "
+    cells = lines[row].split(sep)
+    cells[3] = garbage
+    lines[row] = sep.join(cells)
+    p = tmp_path / name
+    p.write_text("\n".join(lines))
+    with pytest.raises(InputError) as info:
+        ingest_file(p, tmp_path / "o.parquet", config_path=config_path, marker_set=None)
+    assert info.value.line == row + 1 and str(info.value).startswith(str(p))
+    assert not (tmp_path / "o.parquet").exists()
+
+
+@pytest.mark.parametrize("name", ["wide.csv", "long.csv", "mhad.txt", "synth.trc"])
+def test_truncated_last_row_names_its_line(name: str, seeds: dict[str, bytes], tmp_path: Path,
+                                           config_path: Path) -> None:
+    """A capture cut in the middle of its last row names that row's line (a half-copied file)."""
+    lines = seeds[name].decode().rstrip("\n").split("\n")
+    lines[-1] = lines[-1][:7]
+    cut = "\n".join(lines)
+    p = tmp_path / name
+    p.write_text(cut)
+    with pytest.raises(InputError) as info:
+        ingest_file(p, tmp_path / "o.parquet", config_path=config_path, marker_set=None)
+    assert info.value.line == len(cut.split("\n"))
