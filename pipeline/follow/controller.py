@@ -61,9 +61,9 @@ class FollowConfig:
                                         "step: the stop is planned for the predicted standing position")
     closing_gap_m: float = param(0.05, unit="m", min=0.0, max=0.5,
                                  doc="... and closer than this (a slowing person's walking double support is wider)")
-    pause_speed_ratio: float = param(0.75, min=0.0, max=1.0,
+    pause_speed_ratio: float = param(0.85, min=0.0, max=1.0,
                                      doc="at a landing, the person's pelvis slower than this x their last step's "
-                                         "speed (both feet down): the robot waits in double support (0 = never)")
+                                         "speed: the robot waits in double support (0 = never)")
     pause_ramp_s: float = param(0.4, unit="s", min=0.05, max=2.0,
                                 doc="the robot's playback slows to rest (and restarts) over this long")
     final_band_mm: float = param(10.0, unit="mm", min=0.0, doc="settled when |error| stays within this (PAPER: 10)")

@@ -472,7 +472,7 @@ def run_follow(
                     n_ramp = (min(int(cfg.pause_ramp_s / dt), win0[1] - win0[0] - 2) // 2) * 2
                     last = online.last_step
                     if (stop_time is None and cfg.pause_speed_ratio > 0 and last is not None and n_ramp >= 20
-                            and not online.walking() and online.speed_now_mps < cfg.pause_speed_ratio * last.speed_mps):
+                            and online.speed_now_mps < cfg.pause_speed_ratio * last.speed_mps):
                         rq, rqd = warp_rows(current, win0[0], n_ramp, down=True)
                         plan.append(rq, rqd)
                         paused = (win0[0] + n_ramp // 2, rq[-1].copy(), n_ramp)
