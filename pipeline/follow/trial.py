@@ -471,8 +471,13 @@ def run_follow(
                     win0 = current.cycle_ds[0] if boundary == "r" else current.cycle_ds[1]
                     n_ramp = (min(int(cfg.pause_ramp_s / dt), win0[1] - win0[0] - 2) // 2) * 2
                     last = online.last_step
+                    first_half = float(current.base_x[current.cycle_start + current.cycle_half]
+                                       - current.base_x[current.cycle_start])
+                    half_adv = first_half if boundary == "r" else current.cycle_advance_m - first_half
+                    # wait only when the next half cycle could take the robot past its place (robot not far behind)
                     if (stop_time is None and cfg.pause_speed_ratio > 0 and last is not None and n_ramp >= 20
-                            and online.speed_now_mps < cfg.pause_speed_ratio * last.speed_mps):
+                            and online.speed_now_mps < cfg.pause_speed_ratio * last.speed_mps
+                            and error_now(t) < half_adv):
                         rq, rqd = warp_rows(current, win0[0], n_ramp, down=True)
                         plan.append(rq, rqd)
                         paused = (win0[0] + n_ramp // 2, rq[-1].copy(), n_ramp)
