@@ -270,6 +270,12 @@ def retarget(
     if len(steady) < 2 * cfg.min_steady_cycles:
         raise TrialUnusable(trial, "retarget", f"{len(steady) // 2} steady gait cycles (of {len(swings_all)} "
                                                 f"swings), needs {cfg.min_steady_cycles}")
+    # a walk of about one step: the first swing has no measured double support before it (NaN), which
+    # would make the whole plan's duration NaN
+    untimed = [w for w in steady if not np.all(np.isfinite([w.lift_s, w.land_s, w.ds_before_s]))]
+    if untimed:
+        raise TrialUnusable(trial, "retarget", f"{len(untimed)} of the {len(steady)} steady swings have no measured "
+                                                "double support before them (a walk of about one step)")
 
     # --- 1-2: scaling -------------------------------------------------------------------------------
     human_len = float(np.median([w.end[0] - w.start[0] for w in steady]))
