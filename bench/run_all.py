@@ -96,9 +96,11 @@ def summarise(name: str, data: dict) -> dict[str, object] | None:  # noqa: PLR09
         st = data.get("stages") or {}
         rows = {k: {"frames_per_s": v.get("frames_per_s"), "x_real_time": v.get("x_real_time")} for k, v in st.items()}
         full = data.get("full") or {}
-        return {"figure": "capture frames processed per second, per stage", "per_stage": rows,
-                "baseline": f"the capture's rate ({data.get('rate_hz')} frames/s of real time)",
-                "ratio": "x_real_time", "build_library_wall_s": full.get("wall_s"),
+        slow = min(rows, key=lambda k: rows[k]["frames_per_s"] or float("inf")) if rows else None
+        return {"figure": f"capture frames/s of the slowest stage ({slow})", "per_stage": rows,
+                "value": rows[slow]["frames_per_s"] if slow else None,
+                "baseline": "the capture's rate (frames per second of real time)", "baseline_value": data.get("rate_hz"),
+                "ratio": rows[slow]["x_real_time"] if slow else None, "build_library_wall_s": full.get("wall_s"),
                 "build_library_target_s": full.get("target_s", 900), "build_library_met": full.get("met")}
     if name == "retrieval":
         sm = data.get("summary") or {}
