@@ -72,6 +72,8 @@ class FollowConfig:
     velocity_safety: float = param(0.95, min=0.1, max=1.0, doc="a transition keeps |qdot| <= this share of the limit")
     min_zmp_margin_m: float = param(0.0, unit="m", min=-0.05, max=0.05,
                                     doc="a transition's multi-body ZMP stays this far inside the support polygon")
+    max_jump_deg: float = param(10.0, unit="deg", min=0.0, max=180.0,
+                                doc="a splice whose postures differ more than this (any joint) is refused")
     stand_blend_s: float = param(1.0, unit="s", min=0.05, max=10.0,
                                  doc="quintic from the robot's standing pose onto the first sample's")
     # simulation (the rest comes from [verify]: step, solver, servo gains, contact model)

@@ -271,13 +271,15 @@ class TransitionCheck:
 
 def check_transition(model: RobotModel, q: Array, qd: Array, support: NDArray[np.str_], jump: Array, *,
                      rate_hz: float, velocity_safety: float, min_zmp_margin_m: float,
-                     stance: str) -> TransitionCheck:
+                     stance: str, max_jump_deg: float = 180.0) -> TransitionCheck:
     """Joint angle and velocity limits, and the multi-body ZMP margin of the transition rows (PAPER.md 5.3).
 
     Args:
         q, qd: (n, 12) the transition rows; support: (n,) their support labels.
         jump: (12,) the posture difference at the splice [rad].
         stance: the foot on the ground throughout ("l" / "r"): the frame the ZMP is computed in.
+        max_jump_deg: a larger posture difference at the splice is refused (the kinematic ZMP check
+            passed transitions of 11.7 deg after which the simulated robot fell).
     """
     tol = 1e-6
     jump_deg = float(np.degrees(np.max(np.abs(jump))))
@@ -288,6 +290,9 @@ def check_transition(model: RobotModel, q: Array, qd: Array, support: NDArray[np
         return TransitionCheck(False, f"{ROLES[j]} leaves its angle limits", jump_deg, ratio, float("nan"))
     if ratio > velocity_safety:
         return TransitionCheck(False, f"velocity {ratio:.2f} x limit > {velocity_safety:g}", jump_deg, ratio,
+                               float("nan"))
+    if jump_deg > max_jump_deg:
+        return TransitionCheck(False, f"posture jump {jump_deg:.1f} deg > {max_jump_deg:g} deg", jump_deg, ratio,
                                float("nan"))
     margin = zmp_margin(model, q, support, rate_hz=rate_hz, stance=stance)
     if margin < min_zmp_margin_m:

@@ -335,7 +335,8 @@ def run_follow(
                                                                        new.cycle_half],
                                           cur.cycle_q[i0] - new.cycle_q[j0], rate_hz=new.rate_hz,
                                           velocity_safety=cfg.velocity_safety,
-                                          min_zmp_margin_m=cfg.min_zmp_margin_m, stance="r")
+                                          min_zmp_margin_m=cfg.min_zmp_margin_m, stance="r",
+                                          max_jump_deg=cfg.max_jump_deg)
             if chk.ok:
                 transitions.append(chk)
                 return (np.concatenate([cur.cycle_q[:i0], tq]), np.concatenate([cur.cycle_qd[:i0], tqd]))
@@ -389,7 +390,8 @@ def run_follow(
                     continue
                 chk = splice.check_transition(robot, tq, tqd, tr.support[j0:end], q_0 - tr.q[j0],
                                               rate_hz=tr.rate_hz, velocity_safety=cfg.velocity_safety,
-                                              min_zmp_margin_m=cfg.min_zmp_margin_m, stance=side)
+                                              min_zmp_margin_m=cfg.min_zmp_margin_m, stance=side,
+                                              max_jump_deg=cfg.max_jump_deg)
                 if not chk.ok:
                     continue
                 lead_q = cur.cycle_q[win[0]:i0] if hold is None else cur.cycle_q[:0]
