@@ -118,3 +118,15 @@ def test_check_transition_limits_and_balance(model) -> None:  # type: ignore[no-
     res = splice.check_transition(model, hold, fast, sup, np.zeros(12), rate_hz=1000.0, velocity_safety=0.95,
                                   min_zmp_margin_m=0.0, stance="r")
     assert not res.ok and "velocity" in res.reason
+
+
+def test_check_transition_refuses_large_jump(model) -> None:  # type: ignore[no-untyped-def]
+    """A splice whose postures differ by more than max_jump_deg is refused before the ZMP check."""
+    q, _ = _step(model)
+    hold = np.repeat(q[-1:], 100, axis=0)
+    jump = np.zeros(12)
+    jump[ROLES.index("knee_pitch_r")] = np.radians(12.0)
+    res = splice.check_transition(model, hold, np.zeros_like(hold), np.array(["double"] * 100), jump,
+                                  rate_hz=1000.0, velocity_safety=0.95, min_zmp_margin_m=0.0, stance="r",
+                                  max_jump_deg=10.0)
+    assert not res.ok and "jump" in res.reason and res.max_jump_deg == pytest.approx(12.0)
