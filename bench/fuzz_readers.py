@@ -12,8 +12,10 @@ file name), ``unhandled`` (anything else: a bug; the case is printed). Every ``m
 a ``choose(n) -> int in [0, n)`` callable, so hypothesis (tests/test_fuzz_readers.py) can draw and shrink
 the same mutations this script draws at random.
 
-Run: ``.venv/bin/python bench/fuzz_readers.py --cases 10000 [--seed 0]`` (prints tried / InputError /
-passed / unhandled, with the share of InputErrors that name a position; writes bench/out/fuzz_readers.json).
+Run: ``.venv/bin/python bench/fuzz_readers.py --cases 10000 [--seed 0] [--out FILE]`` (prints tried /
+InputError / passed / unhandled, with the share of InputErrors that name a position; writes
+bench/out/fuzz_readers.json). On a busy machine, split the cases over processes with different ``--seed``
+and ``--out`` (each seed draws different mutations).
 """
 
 from __future__ import annotations
@@ -324,6 +326,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=10000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "fuzz_readers.json")
     ap.add_argument("--shared-data", type=Path, default=ROOT.parent / "shared" / "data")
     args = ap.parse_args()
     import warnings
@@ -367,9 +370,8 @@ def main() -> int:
     print(f"  InputError not naming the file: {counts['bad_message']}")
     print(f"  unhandled exceptions: {counts['unhandled']}")
     print("  whole-file InputErrors, most common: " + "; ".join(f"{m} ({n})" for m, n in unplaced.most_common(6)))
-    out = ROOT / "bench" / "out"
-    out.mkdir(exist_ok=True)
-    (out / "fuzz_readers.json").write_text(json.dumps({
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({
         "cases": args.cases, "seed": args.seed, "wall_s": wall, "counts": dict(counts),
         "per_seed": {n: dict(c) for n, c in per_seed.items()}, "unhandled": unhandled,
         "whole_file_errors": dict(unplaced.most_common(20)),
