@@ -92,7 +92,8 @@ def human_swings(
             if a < 0 or b >= t.size:
                 continue
             seg = sole[a:b + 1]
-            if not np.all(np.isfinite(seg)):
+            # a swing is usable only where its own sole and the other (stance) sole were both seen
+            if not (np.all(np.isfinite(seg)) and np.all(np.isfinite(osole[b]))):
                 continue
             u_raw = (t[a:b + 1] - t[a]) / (t[b] - t[a])
             u = np.linspace(0.0, 1.0, n_shape)

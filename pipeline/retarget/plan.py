@@ -338,9 +338,11 @@ def retarget(
     th = steady_t0_h + (t[steady_sel] - steady_t0_r) / factor
     hz = hip_scaled[:, 2]
     hsel = (h["t"] >= first.lift_s) & (h["t"] <= steady[-1].land_s)
-    if hsel.any():
-        osc_h = hz - np.nanmean(hz[hsel])
-        osc[steady_sel] = np.interp(th, h["t"], osc_h) * cfg.pelvis_oscillation_gain
+    # hip centres can be NaN where clean left a long gap: interpolate the oscillation over the seen frames
+    hok = hsel & np.isfinite(hz)
+    if hok.sum() >= 2:
+        osc_h = hz - np.mean(hz[hok])
+        osc[steady_sel] = np.interp(th, h["t"][hok], osc_h[hok]) * cfg.pelvis_oscillation_gain
     # fade the oscillation in and out over one step so the pelvis height stays smooth
     a, b = plan.phase_spans["steady"]
     fade_s = max(plan.steps[0].land_s - plan.steps[0].lift_s, 0.1)
@@ -350,7 +352,7 @@ def retarget(
     walk = plan.phase_spans["accelerate"][0], plan.phase_spans["decelerate"][1]
     wsel = (t >= walk[0]) & (t <= walk[1])
     # the scaled hip is the hip centre's height; the pelvis (base) frame sits hip_m above or below it
-    human_z = float(np.nanmean(hz[hsel])) - float(leg.hip_m[2]) if hsel.any() else stand_z
+    human_z = float(np.mean(hz[hok])) - float(leg.hip_m[2]) if hok.any() else stand_z
     target = min(human_z, stand_z) + osc
 
     def height(pel_xy: np.ndarray) -> np.ndarray:
