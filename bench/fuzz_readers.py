@@ -322,6 +322,28 @@ def run_case(path: Path, out_dir: Path, config_path: Path) -> tuple[str, str | N
     return "passed", None
 
 
+def _one(k: int, names: list[str], seeds: dict[str, bytes], rng: random.Random, tmp: Path, config_path: Path,
+         counts: Counter[str], per_seed: dict[str, Counter[str]], unplaced: Counter[str],
+         unhandled: list[dict[str, object]], seed: int) -> int:
+    """Run case ``k``: mutate a seed, ingest it, count the outcome. Returns 1."""
+    name = names[k % len(names)]
+    data, ops = mutate(name, seeds[name], rng.randrange)
+    case = tmp / "case" / name
+    case.parent.mkdir(exist_ok=True)
+    case.write_bytes(data)
+    outcome, detail = run_case(case, tmp, config_path)
+    counts[outcome] += 1
+    per_seed[name][outcome] += 1
+    if outcome == "input_error" and detail != "positioned":
+        unplaced[str(detail).split(": ", 1)[-1][:60]] += 1
+    if outcome in ("unhandled", "bad_message"):
+        keep = tmp.parent / f"walklib-fuzz-case-{seed}-{k}-{name}"
+        keep.write_bytes(data)
+        unhandled.append({"case": k, "seed_file": name, "mutations": ops, "error": detail, "kept": str(keep)})
+        print(f"case {k} ({name}, {'+'.join(ops)}): {outcome}: {detail} [kept {keep}]", flush=True)
+    return 1
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=10000)
@@ -332,8 +354,21 @@ def main() -> int:
     import warnings
 
     warnings.simplefilter("ignore")
-    # the fuzzer tests reading, not durability: skip the fsyncs of the atomic writes (they dominate the time)
+    # the fuzzer tests reading, not durability: skip the fsyncs of the atomic writes, and parse each
+    # (unchanging) config / marker-set TOML once instead of on every case; the stage code is unchanged
     os.fsync = lambda fd: None  # type: ignore[assignment]
+    import copy
+    import functools
+    import signal
+    import tomllib
+
+    cached = functools.lru_cache(maxsize=64)(tomllib.loads)
+    tomllib.loads = lambda text, **kw: copy.deepcopy(cached(text))  # type: ignore[assignment]
+    tomllib.load = lambda fh, **kw: tomllib.loads(fh.read().decode())  # type: ignore[assignment]
+
+    def _stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, _stop)  # a stopped run still prints and writes what it tried
     config_path = ROOT / "configs" / "pipeline.toml"
     rng = random.Random(args.seed)
     with tempfile.TemporaryDirectory(prefix="walklib-fuzz-") as td:
@@ -345,25 +380,17 @@ def main() -> int:
         unplaced: Counter[str] = Counter()
         unhandled: list[dict[str, object]] = []
         t0 = time.monotonic()
-        for k in range(args.cases):
-            name = names[k % len(names)]
-            data, ops = mutate(name, seeds[name], rng.randrange)
-            case = tmp / "case" / name
-            case.parent.mkdir(exist_ok=True)
-            case.write_bytes(data)
-            outcome, detail = run_case(case, tmp, config_path)
-            counts[outcome] += 1
-            per_seed[name][outcome] += 1
-            if outcome == "input_error" and detail != "positioned":
-                unplaced[str(detail).split(": ", 1)[-1][:60]] += 1
-            if outcome in ("unhandled", "bad_message"):
-                keep = tmp.parent / f"walklib-fuzz-case-{args.seed}-{k}-{name}"
-                keep.write_bytes(data)
-                unhandled.append({"case": k, "seed_file": name, "mutations": ops, "error": detail, "kept": str(keep)})
-                print(f"case {k} ({name}, {'+'.join(ops)}): {outcome}: {detail} [kept {keep}]", flush=True)
+        tried = 0
+        try:
+            for k in range(args.cases):
+                tried += _one(k, names, seeds, rng, tmp, config_path, counts, per_seed, unplaced, unhandled, args.seed)
+                if tried % 250 == 0:
+                    print(f"{tried} cases: {dict(counts)} ({time.monotonic() - t0:.0f} s)", flush=True)
+        except KeyboardInterrupt:
+            print(f"stopped after {tried} cases", flush=True)
         wall = time.monotonic() - t0
     n_err = counts["input_error"]
-    print(f"\ncases tried: {args.cases} over {len(names)} seed files ({wall:.0f} s)")
+    print(f"\ncases tried: {tried} (of {args.cases} asked) over {len(names)} seed files ({wall:.0f} s)")
     print(f"  raised InputError: {n_err} ({n_err - sum(unplaced.values())} naming a line/frame/marker/offset; "
           "the rest are whole-file problems)")
     print(f"  passed (output written): {counts['passed']}")
@@ -372,7 +399,7 @@ def main() -> int:
     print("  whole-file InputErrors, most common: " + "; ".join(f"{m} ({n})" for m, n in unplaced.most_common(6)))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({
-        "cases": args.cases, "seed": args.seed, "wall_s": wall, "counts": dict(counts),
+        "cases": tried, "asked": args.cases, "seed": args.seed, "wall_s": wall, "counts": dict(counts),
         "per_seed": {n: dict(c) for n, c in per_seed.items()}, "unhandled": unhandled,
         "whole_file_errors": dict(unplaced.most_common(20)),
     }, indent=2, sort_keys=True) + "\n")

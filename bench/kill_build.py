@@ -42,19 +42,27 @@ def sha256(p: Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()
 
 
-def make_project(folder: Path, raw_src: Path) -> None:
-    """A minimal project: Makefile, configs/, pyproject.toml (the INSTALLED prerequisite) and raw/."""
+def make_project(folder: Path, raw_src: Path, code: Path) -> None:
+    """A minimal project: the Makefile and configs/ of the frozen clone ``code``, and raw/."""
     folder.mkdir(parents=True)
-    shutil.copy2(ROOT / "Makefile", folder / "Makefile")
-    shutil.copytree(ROOT / "configs", folder / "configs")
+    shutil.copy2(code / "Makefile", folder / "Makefile")
+    shutil.copytree(code / "configs", folder / "configs")
     shutil.copytree(raw_src, folder / "raw")
+
+
+def freeze_code(dst: Path) -> Path:
+    """A clone of this checkout's HEAD: both builds run its code (PYTHONPATH), so commits others make to the
+    shared tree during the run change neither the code nor the code_version recorded in every output."""
+    subprocess.run(["git", "clone", "-q", "--depth", "1", f"file://{ROOT}", str(dst)], check=True)
+    os.environ["PYTHONPATH"] = str(dst)
+    return dst
 
 
 def make_cmd(folder: Path) -> list[str]:
     # INSTALLED points at an existing file newer than nothing we touch: make never re-installs
     return ["make", "--no-print-directory", "-C", str(folder), "build-library", f"BIN={VENV_BIN}",
             f"WALKLIB={WALKLIB}", f"INSTALLED={ROOT / 'pyproject.toml'}",
-            f"CONFIG={ROOT / 'configs' / 'pipeline.toml'}"]
+            f"CONFIG={folder / 'configs' / 'pipeline.toml'}"]
 
 
 def running_stage(pgid: int) -> str:
@@ -144,12 +152,18 @@ def main() -> int:
     ap.add_argument("--captures", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rate-hz", type=float, default=60.0)
+    ap.add_argument("--max-delay-s", type=float, default=40.0,
+                    help="latest kill moment [s] (also at most 35 %% of the reference build's time)")
     ap.add_argument("--keep", action="store_true", help="keep the temp folder")
     args = ap.parse_args()
     rng = random.Random(args.seed)
     tmp = Path(tempfile.mkdtemp(prefix="walklib-kill-"))
     report: dict = {"kills": [], "command": " ".join(sys.argv)}
     try:
+        code = freeze_code(tmp / "code")
+        head = subprocess.run(["git", "-C", str(code), "rev-parse", "--short=12", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+        report["code_commit"] = head
         raw = tmp / "raw"
         raw.mkdir()
         for k in range(args.captures):
@@ -159,8 +173,8 @@ def main() -> int:
         for f in raw.glob("*.truth.*"):  # the Makefile takes every *.csv.gz; truth files are not captures
             f.rename(tmp / f.name)
         ref, killed = tmp / "ref", tmp / "killed"
-        make_project(ref, raw)
-        make_project(killed, raw)
+        make_project(ref, raw, code)
+        make_project(killed, raw, code)
 
         print(f"reference build ({args.captures} captures at {args.rate_hz:g} Hz) ...", flush=True)
         rc, t_ref = run_build(ref, tmp / "ref.log")
@@ -174,7 +188,7 @@ def main() -> int:
         survived = 0
         for i in range(args.kills):
             # kill moments spread over the whole remaining build: early (ingest) to late (verify, library)
-            delay = rng.uniform(0.3, max(1.0, t_ref * 0.35))
+            delay = rng.uniform(0.3, max(1.0, min(args.max_delay_s, t_ref * 0.35)))
             with open(tmp / "killed.log", "ab") as fh:
                 proc = subprocess.Popen(make_cmd(killed), stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
                 try:
