@@ -93,6 +93,11 @@ class RetargetConfig:
     limit_ramp_s: float = param(0.3, unit="s", min=0.01, max=5.0, doc="ts of the CoM-shift / quintic re-plan")
     max_com_shift_m: float = param(0.05, unit="m", min=0.0, max=0.2, doc="largest CoM shift tried")
     velocity_safety: float = param(0.9, min=0.1, max=1.0, doc="velocities are stretched to this share of the limit")
+    min_double_support_s: float = param(0.1, unit="s", min=0.0, max=5.0,
+                                        doc="a lengthened swing takes its time from the double support down to this")
+    swing_stretch_iterations: int = param(3, min=0, max=10,
+                                          doc="re-plans lengthening the swings until their joint speeds fit the "
+                                              "limits before balance (0 = only the local time stretch after it)")
     flatfoot_rule: str = param("margin", choices=("margin", "printed"), doc="flat-foot shares (PAPER 3.3 note)")
     # smoothing and fitting
     smoothing_window_s: float = param(0.02, unit="s", min=0.0, max=1.0, doc="moving-average window (2n+1)/rate")
@@ -317,53 +322,74 @@ def retarget(
     # the scaled hip: its vertical oscillation about its mean, on the robot's steady time axis
     hip_scaled = scale.scale_points(h["pelvis"], origin=origin, k=ratios.hip)
 
-    # --- 3: footstep plan ---------------------------------------------------------------------------
-    plan = compose.compose_plan(
-        steady_steps, half_width_m=max(half_w, min_half), hold_s=cfg.hold_s, squat_s=cfg.squat_s,
-        shift_s=cfg.shift_s, n_accel=cfg.n_accel_steps, n_decel=cfg.n_decel_steps,
-        transition_height_m=float(np.clip(cfg.transition_step_height_m, cfg.min_step_height_m,
-                                          cfg.max_step_height_m)),
-        min_half_width_m=min_half)
-    tl = compose.sample_plan(plan, cfg.control_rate_hz)
-    t = tl.t
-    zmp_ref = compose.zmp_reference(plan, t, forward_offset_m=cfg.zmp_forward_offset_m)
-
-    # pelvis height: standing, and the scaled hip's oscillation during the steady steps
     leg = model.legs["l"]
     stand_z = float(leg.ankle_to_sole_m + cfg.stand_leg_extension * leg.max_reach_m - leg.hip_m[2])
-    osc = np.zeros(t.size)
-    steady_t0_r = plan.phase_spans["steady"][0]
-    steady_t0_h = first.lift_s
-    steady_sel = tl.phase == "steady"
-    th = steady_t0_h + (t[steady_sel] - steady_t0_r) / factor
     hz = hip_scaled[:, 2]
     hsel = (h["t"] >= first.lift_s) & (h["t"] <= steady[-1].land_s)
     # hip centres can be NaN where clean left a long gap: interpolate the oscillation over the seen frames
     hok = hsel & np.isfinite(hz)
-    if hok.sum() >= 2:
-        osc_h = hz - np.mean(hz[hok])
-        osc[steady_sel] = np.interp(th, h["t"][hok], osc_h[hok]) * cfg.pelvis_oscillation_gain
-    # fade the oscillation in and out over one step so the pelvis height stays smooth
-    a, b = plan.phase_spans["steady"]
-    fade_s = max(plan.steps[0].land_s - plan.steps[0].lift_s, 0.1)
-    osc *= fit.smootherstep((t - a) / fade_s) * (1 - fit.smootherstep((t - (b - fade_s)) / fade_s))
-
-    # --- 4: balance: CoM plan, pelvis height, pelvis correction --------------------------------------
-    walk = plan.phase_spans["accelerate"][0], plan.phase_spans["decelerate"][1]
-    wsel = (t >= walk[0]) & (t <= walk[1])
     # the scaled hip is the hip centre's height; the pelvis (base) frame sits hip_m above or below it
     human_z = float(np.mean(hz[hok])) - float(leg.hip_m[2]) if hok.any() else stand_z
-    target = min(human_z, stand_z) + osc
 
-    def height(pel_xy: np.ndarray) -> np.ndarray:
-        # the scaled hip height, lowered by what the leg's reach needs anywhere in the walk
-        z_lim = _walk_height_limit(model, tl.soles, pel_xy, cfg.walk_leg_extension)
-        over = float(np.max(target[wsel] - z_lim[wsel])) if wsel.any() else 0.0
-        return compose.pelvis_height_profile(plan, t, stand_m=stand_z, walk_m=target - max(over, 0.0))
+    # --- 3: footstep plan, with swings slow enough for the joint velocity limits --------------------
+    # A fast person's scaled swing can need more joint speed than the robot has. Stretching time locally
+    # after the balance plan (step 7) slows the swing but leaves the CoM plan made for the fast one: the
+    # planned ZMP then leaves the reference (p176_v032: 4.5 mm margin). So the swing durations are set
+    # here, before preview control: the IK of a first pelvis guess measures the joint speeds of every
+    # swing, and every swing is lengthened by what the worst needs, taken from the double support before it
+    # (down to min_double_support_s) so that the stride time is kept where it can be.
+    swing_stretch = 1.0
+    for it in range(cfg.swing_stretch_iterations + 1):
+        # the time a swing gains comes out of the double support before it, down to min_double_support_s:
+        # the person's stride time (so the speed) is kept while it can be
+        steps_now = [dataclasses.replace(
+            s, swing_s=s.swing_s * swing_stretch,
+            ds_s=max(s.ds_s - s.swing_s * (swing_stretch - 1.0), min(s.ds_s, cfg.min_double_support_s)))
+            for s in steady_steps]
+        plan = compose.compose_plan(
+            steps_now, half_width_m=max(half_w, min_half), hold_s=cfg.hold_s, squat_s=cfg.squat_s,
+            shift_s=cfg.shift_s, n_accel=cfg.n_accel_steps, n_decel=cfg.n_decel_steps,
+            transition_height_m=float(np.clip(cfg.transition_step_height_m, cfg.min_step_height_m,
+                                              cfg.max_step_height_m)),
+            min_half_width_m=min_half)
+        tl = compose.sample_plan(plan, cfg.control_rate_hz)
+        t = tl.t
+        zmp_ref = compose.zmp_reference(plan, t, forward_offset_m=cfg.zmp_forward_offset_m)
 
-    # first guess of the pelvis path: preview control of the reference with the pelvis as the CoM
-    guess = balance.preview_control(t, zmp_ref, float(np.mean(target)), cfg.balance).com
-    pelvis_z = height(guess)
+        # pelvis height: standing, and the scaled hip's oscillation during the steady steps (the person's
+        # steady span mapped linearly onto the robot's)
+        osc = np.zeros(t.size)
+        a, b = plan.phase_spans["steady"]
+        steady_sel = tl.phase == "steady"
+        th = first.lift_s + (t[steady_sel] - a) / max(b - a, 1e-9) * (steady[-1].land_s - first.lift_s)
+        if hok.sum() >= 2:
+            osc_h = hz - np.mean(hz[hok])
+            osc[steady_sel] = np.interp(th, h["t"][hok], osc_h[hok]) * cfg.pelvis_oscillation_gain
+        # fade the oscillation in and out over one step so the pelvis height stays smooth
+        fade_s = max(plan.steps[0].land_s - plan.steps[0].lift_s, 0.1)
+        osc *= fit.smootherstep((t - a) / fade_s) * (1 - fit.smootherstep((t - (b - fade_s)) / fade_s))
+
+        # --- 4: balance: CoM plan, pelvis height, pelvis correction ----------------------------------
+        walk = plan.phase_spans["accelerate"][0], plan.phase_spans["decelerate"][1]
+        wsel = (t >= walk[0]) & (t <= walk[1])
+        target = min(human_z, stand_z) + osc
+
+        def height(pel_xy: np.ndarray, plan: compose.Plan = plan, tl: compose.Timeline = tl,
+                   wsel: np.ndarray = wsel, target: np.ndarray = target, t: np.ndarray = t) -> np.ndarray:
+            # the scaled hip height, lowered by what the leg's reach needs anywhere in the walk
+            z_lim = _walk_height_limit(model, tl.soles, pel_xy, cfg.walk_leg_extension)
+            over = float(np.max(target[wsel] - z_lim[wsel])) if wsel.any() else 0.0
+            return compose.pelvis_height_profile(plan, t, stand_m=stand_z, walk_m=target - max(over, 0.0))
+
+        # first guess of the pelvis path: preview control of the reference with the pelvis as the CoM
+        guess = balance.preview_control(t, zmp_ref, float(np.mean(target)), cfg.balance).com
+        pelvis_z = height(guess)
+        need = _swing_speed_ratio(model, tl, plan, np.column_stack([guess, pelvis_z])) / cfg.velocity_safety
+        if need <= 1.0 or it == cfg.swing_stretch_iterations:
+            break
+        swing_stretch *= need * 1.02  # a little more: the balanced pelvis moves a bit differently
+    if swing_stretch > 1.0:
+        warnings.append(f"{trial}: swings lengthened x{swing_stretch:.2f} for the joint velocity limits")
     bp = None
     for attempt in range(6):
         try:
@@ -451,7 +477,8 @@ def retarget(
         "params": _robot_params(plan),
         "steps": [_step_dict(s) for s in plan.steps],
         "phases": {k: list(v) for k, v in plan.phase_spans.items()},
-        "scaling": {"ratios": ratios.as_dict(), "time": ts.as_dict(), "origin_m": origin.tolist(),
+        "scaling": {"ratios": ratios.as_dict(), "time": dict(ts.as_dict(), swing_stretch=swing_stretch),
+                    "origin_m": origin.tolist(),
                     "human_step_length_m": human_len, "human_period_s": human_period,
                     "robot_step_length_m": robot_len, "human_geometry": dataclasses.asdict(human),
                     "robot_geometry": dataclasses.asdict(robot),
@@ -473,6 +500,22 @@ def retarget(
 
 # --------------------------------------------------------------------------------------------------------
 # pieces of the stage
+
+
+def _swing_speed_ratio(model: RobotModel, tl: compose.Timeline, plan: compose.Plan, pelvis: np.ndarray) -> float:
+    """Largest |qdot| / velocity limit during any swing of ``plan`` with the pelvis (N, 3) [m] (a guess).
+
+    The swing leg's speed comes from the foot's motion relative to the hip, so a first pelvis guess is
+    enough. An unreachable guess gives 1.0 (the balance step and the local time stretch handle it)."""
+    try:
+        q = _ik(model, tl.soles, pelvis)
+    except UnreachableError:
+        return 1.0
+    ratio = np.abs(np.gradient(q, tl.t, axis=0)) / model.velocity
+    sel = np.zeros(tl.t.size, dtype=bool)
+    for st in plan.steps:
+        sel |= (tl.t >= st.lift_s) & (tl.t <= st.land_s)
+    return float(ratio[sel].max()) if sel.any() else 0.0
 
 
 def _ik_or_unusable(model: RobotModel, soles: dict[str, np.ndarray], pelvis: np.ndarray, trial: str) -> np.ndarray:
