@@ -54,6 +54,8 @@ class VerifyConfig:
     time_step_s: float = param(0.001, unit="s", min=1e-5, max=0.001, doc="physics step (1 ms or finer)")
     solver_iterations: int = param(50, min=1, max=1000, doc="PyBullet constraint solver iterations")
     record_rate_hz: float = param(200.0, unit="Hz", min=1.0, max=10000.0, doc="rate states are read at")
+    cop_trace_rate_hz: float = param(50.0, unit="Hz", min=0.0, max=1000.0,
+                                     doc="rate of the CoP trace kept in the JSON for plots (0 = none)")
     settle_s: float = param(0.2, unit="s", min=0.0, max=5.0,
                             doc="the first pose is held this long before the sample starts (not measured)")
     position_gain: float = param(0.1, min=0.001, max=1.0, doc="PyBullet positionGain of the joint servos")
@@ -468,6 +470,7 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
         "max_trunk_tilt_deg": float(rec_tilt.max()) if n else float("nan"),
         "distance_walked_m": walked,
         "planned_distance_m": planned,
+        "cop_trace": _cop_trace(t_plan[0] + rec_t, rec_cop, record_every * dt, cfg.cop_trace_rate_hz),
         "final_position_error_mm": final_err * 1000.0,
         "peak_torque_n_m": dict(zip(robot.joint_names, np.abs(rec_tau).max(axis=0).tolist(), strict=True))
         if n else {},
@@ -550,7 +553,19 @@ def combine(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "planned_distance_m": worst["planned_distance_m"],
         "final_position_error_mm": worst["final_position_error_mm"],
         "by_friction": by,
+        # the CoP of the first friction's run, for the recordings' and reports' plan-vs-CoP plots
+        "cop_trace": runs[0].get("cop_trace") if runs else None,
     }
+
+
+def _cop_trace(time_s: np.ndarray, cop_xy: np.ndarray, record_dt_s: float, rate_hz: float) -> dict[str, list]:
+    """The measured CoP decimated to ``rate_hz``: ``{time_s, x_m, y_m}`` lists (NaN where no foot touched)."""
+    if rate_hz <= 0 or not len(time_s):
+        return {"time_s": [], "x_m": [], "y_m": []}
+    every = max(1, round(1.0 / (rate_hz * record_dt_s)))
+    t, xy = time_s[::every], cop_xy[::every]
+    return {"time_s": np.round(t, 4).tolist(), "x_m": np.round(xy[:, 0], 5).tolist(),
+            "y_m": np.round(xy[:, 1], 5).tolist()}
 
 
 def verify_sample(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *,

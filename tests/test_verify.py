@@ -223,6 +223,18 @@ def test_walk_passes_and_walks_the_plan(walk_result: dict) -> None:  # type: ign
         assert run["cop_zmp_rms_mm"] < 30.0  # the CoP follows the planned ZMP
 
 
+def test_cop_trace_is_kept_for_plots(walk_result: dict) -> None:  # type: ignore[type-arg]
+    """The JSON keeps the measured CoP at cop_trace_rate_hz, on the sample's clock, under the feet."""
+    trace = walk_result["cop_trace"]
+    t, x, y = (np.asarray(trace[k], dtype=float) for k in ("time_s", "x_m", "y_m"))
+    assert len(t) == len(x) == len(y) > 10
+    assert np.allclose(np.diff(t), 1.0 / CFG.cop_trace_rate_hz, atol=1e-3)
+    ok = np.isfinite(x)
+    assert ok.mean() > 0.9
+    assert np.all(np.abs(y[ok]) < 0.125 / 2 + 0.05 + 1e-3)  # within the feet's lateral extent
+    assert x[ok].max() - x[ok].min() > 0.1  # it travels with the walk
+
+
 def test_sudden_lean_falls(robot) -> None:  # type: ignore[no-untyped-def]
     """Plantarflexing both ankles 20 deg in 0.3 s tips the robot over: fell, failed, reason says why."""
     run = verify.simulate(leaning(robot), robot, CFG, friction=0.8)
