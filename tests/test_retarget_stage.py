@@ -206,3 +206,19 @@ def test_fig7_png(example_sample, model, tmp_path: Path) -> None:  # type: ignor
     out = tmp_path / "fig7.png"
     write_angles_png(human_vs_robot_angles(sample.frame, sample.meta, kin_df, model), out, title="example")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_fast_swings_are_lengthened_before_balance(model) -> None:  # type: ignore[no-untyped-def]
+    """A walk near the robot's top speed gets swings slow enough for the joint velocity limits before
+    preview control (their time taken from the double support), so no local time stretch is needed
+    afterwards and the planned ZMP stays 10 mm inside (the local stretch had left it at 4.5 mm)."""
+    df, info = example_kinematics(n_cycles=2, rate_hz=100.0)
+    fast = dict(FAST, max_speed_mps=0.22, min_period_s=1.4, max_step_length_m=0.34, max_step_leg_ratio=0.70)
+    sample = retarget(df, info, model, dataclasses.replace(RetargetConfig(), **fast), trial="fast")
+    got = assert_walkable(sample.frame, model)
+    assert sample.meta["scaling"]["time"]["swing_stretch"] > 1.05, sample.meta["scaling"]["time"]
+    assert sample.meta["limits"]["velocity_time_stretch"] < 1.05
+    assert got["min_zmp_margin_m"] >= 0.010
+    p = sample.meta["params"]
+    assert p["speed_mps"] > 0.15, p  # still fast: the lengthened swings ate into the double support
+    assert p["double_support_s"] >= 2 * 0.1 - 1e-6
