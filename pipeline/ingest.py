@@ -30,6 +30,7 @@ from pipeline.io.markersets import CANONICAL_MARKERS, PELVIS_MARKERS, MarkerSet,
 UNIT_TO_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, "millimeters": 1e-3, "millimetres": 1e-3, "meters": 1.0,
              "metres": 1.0}
 AXES = ("x", "y", "z")
+MAX_GRID_GROWTH = 10.0  # a resampling grid this many times longer than the capture means a broken time stamp
 
 
 @dataclass(frozen=True)
@@ -155,6 +156,13 @@ def to_uniform_grid(
         rate = float(nominal_rate_hz)
     else:
         rate = 1.0 / med_dt
+    # one wrong stamp (a jump of hours) would make a grid of millions of empty samples (gigabytes)
+    n_grid = t[-1] * rate + 1.0
+    if not math.isfinite(n_grid) or n_grid > MAX_GRID_GROWTH * n + 1000:
+        big = int(np.argmax(d))
+        raise ValueError(f"time stamps span {t[-1]:.6g} s for {n} samples at {rate:.6g} Hz: a uniform grid would "
+                         f"have {n_grid:.3g} samples (largest jump {d[big]:.6g} s, after sample {big}); "
+                         "a time stamp is wrong")
     k = np.arange(int(math.floor(t[-1] * rate + 1e-9)) + 1)
     grid = k / rate
     i = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, n - 1)

@@ -95,3 +95,26 @@ def test_truncated_last_row_names_its_line(name: str, seeds: dict[str, bytes], t
     with pytest.raises(InputError) as info:
         ingest_file(p, tmp_path / "o.parquet", config_path=config_path, marker_set=None)
     assert info.value.line == len(cut.split("\n"))
+
+
+@pytest.mark.parametrize("name", ["wide.csv", "long.csv", "synth.trc"])
+@pytest.mark.parametrize("stamp", ["1e6", "3.0e9"])
+def test_one_wrong_late_time_stamp_is_refused_not_resampled(name: str, stamp: str, seeds: dict[str, bytes],
+                                                            tmp_path: Path, config_path: Path) -> None:
+    """Regression (fuzzer, out of memory): the last row's time stamp mutated to hours later made ingest
+    build a uniform grid of millions of samples (12 GB); now an InputError naming the jump."""
+    lines = seeds[name].decode().rstrip("\n").split("\n")
+    sep = "," if "," in lines[-1] else "\t"
+    cells = lines[-1].split(sep)
+    cells[1] = stamp
+    if name == "long.csv":  # every row of the last frame carries the time
+        frame = cells[0]
+        lines = [sep.join([c[0], stamp, *c[2:]]) if c[0] == frame else ln
+                 for ln, c in ((ln, ln.split(sep)) for ln in lines)]
+    else:
+        lines[-1] = sep.join(cells)
+    p = tmp_path / name
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError) as info:
+        ingest_file(p, tmp_path / "o.parquet", config_path=config_path, marker_set=None)
+    assert "time stamps span" in str(info.value) and str(info.value).startswith(str(p))
