@@ -187,3 +187,43 @@ def test_no_event_where_the_foot_was_not_seen() -> None:
     events, _ = events_foot_height(t, heel, toe, "l", cfg)
     got = [e.time_s for e in events if e.kind == "heel_strike"]
     assert len(got) == len(hs) - 1 and min(abs(g - hs[1]) for g in got) > 0.5
+
+
+def test_toe_off_against_synthetic_truth(tmp_path) -> None:
+    """Hybrid lift-offs of a short synthetic walk (60 Hz, through ingest and clean): the first one from the
+    standing start (toe 10 mm above its stance low; the paper's rule was 0.1-0.35 s late) and the steady
+    ones (Zeni: late by synth's toe-off model, 20-35 ms, see the README) within their pinned errors."""
+    import dataclasses
+    import json
+
+    from pipeline.capture.synth import SynthConfig
+    from pipeline.commands.clean import clean_file
+    from pipeline.commands.ingest import ingest_file
+    from pipeline.commands.synth import write_capture
+    from pipeline.config import DEFAULT_CONFIG, load_section
+    from pipeline.errors import ConfigError
+    from pipeline.io.artifacts import read_parquet
+    from pipeline.kinematics import KinematicsConfig, compute_kinematics
+
+    try:
+        base = load_section(DEFAULT_CONFIG, "synth", SynthConfig)
+    except ConfigError:  # the [synth] table mid-edit by its owner
+        base = SynthConfig()
+    cfg = dataclasses.replace(base, rate_hz=60.0, noise_mm=1.0, occlusion="none", steady_cycles=1, seed=5)
+    raw = tmp_path / "w.csv.gz"
+    write_capture(cfg, [], raw, "test")
+    ingest_file(raw, tmp_path / "w.ingested.parquet", config_path=DEFAULT_CONFIG, marker_set=None)
+    clean_file(tmp_path / "w.ingested.parquet", tmp_path / "w.parquet", config_path=DEFAULT_CONFIG)
+    df, meta = read_parquet(tmp_path / "w.parquet")
+    truth = [e for e in json.loads((tmp_path / "w.truth.json").read_text())["events"] if e["kind"] == "toe_off"]
+    kcfg = load_section(DEFAULT_CONFIG, "kinematics", KinematicsConfig)
+    found = compute_kinematics(df, meta, kcfg, trial="w").summary["events"]
+    err = []
+    for ref in truth:
+        cand = [e["time_s"] for e in found if e["kind"] == "toe_off" and e["side"] == ref["side"]]
+        err.append(min((c - ref["time_s"] for c in cand), key=abs))
+    err_ms = 1000 * np.array(err)
+    assert len(err_ms) >= 4
+    assert 0 <= err_ms[0] < 70, err_ms  # first lift-off from standing: never early, within 70 ms
+    steady = err_ms[1:-1]
+    assert np.all(np.abs(steady) < 45) and 10 < np.mean(steady) < 40, err_ms

@@ -49,6 +49,9 @@ class GaitConfig:
                                    doc="hybrid: landing when the heel is within this of its stance height")
     landing_window_s: float = param(0.1, unit="s", min=0.0, max=1.0,
                                     doc="hybrid: > 0 = landing at the heel's lowest point this long after the band crossing")
+    liftoff_delta_m: float = param(0.01, unit="m", min=0.001, max=0.05,
+                                   doc="hybrid, no Zeni extremum (standing start): lift-off when the toe rises this "
+                                       "far above its lowest height of the stance")
     match_window_s: float = param(0.3, unit="s", min=0.0, max=2.0,
                                   doc="hybrid: a Zeni lift-off replaces the paper's rule's within this time "
                                       "(or within half the swing that rule sees, if longer)")
@@ -272,6 +275,23 @@ def refine_landings(t: Array, heel_z: Array, contact: Array, delta_m: float, *, 
     return out
 
 
+def _toe_rise(t: Array, toe_z: Array, t0: float, t1: float, delta_m: float) -> float:
+    """Lift-off [s] where the toe first rises ``delta_m`` above its lowest height of the stance
+    ``[t0, t1]`` (``t1`` = the paper's rule's lift-off, which is late: the band is 20 mm). Used where
+    Zeni's criterion has no extremum: from a standing start the pelvis has not moved yet, so the toe is
+    not behind it. The toe marker sits above and behind the toe tip, so it rises a few mm while the foot
+    pivots about the tip before the tip leaves the floor (synth: 8 mm at 35 deg of pitch)."""
+    idx = np.flatnonzero((t >= t0) & (t <= t1))
+    if idx.size < 2 or not np.isfinite(toe_z[idx]).any():
+        return t1
+    i = int(idx[np.nanargmin(toe_z[idx])])
+    f = toe_z - toe_z[i] - delta_m
+    j = i
+    while j < idx[-1] and not f[j + 1] > 0:
+        j += 1
+    return _crossing(t, f, j, j + 1) if j < idx[-1] else t1
+
+
 def events_hybrid(
     t: Array,
     heel: Array,
@@ -293,6 +313,7 @@ def events_hybrid(
     landings = refine_landings(t, bridge_gaps(heel)[:, 2], contact, cfg.landing_delta_m,
                                window_s=cfg.landing_window_s)
     zeni_offs = [e.time_s for e in zeni if e.kind == "toe_off"]
+    toe_z = bridge_gaps(toe)[:, 2]
     out = [Event(side, "heel_strike", x) for x in landings]
     strikes = [e.time_s for e in coarse if e.kind == "heel_strike"]
     for e in coarse:
@@ -305,7 +326,10 @@ def events_hybrid(
         after = min((x for x in strikes if x > e.time_s), default=float(t[-1]))
         reach = max(cfg.match_window_s, 0.5 * (after - e.time_s))
         near = [z for z in zeni_offs if before < z < after and abs(z - e.time_s) < reach]
-        out.append(Event(side, "toe_off", min(near, key=lambda z: abs(z - e.time_s)) if near else e.time_s))
+        if near:
+            out.append(Event(side, "toe_off", min(near, key=lambda z: abs(z - e.time_s))))
+        else:
+            out.append(Event(side, "toe_off", _toe_rise(t, toe_z, before, e.time_s, cfg.liftoff_delta_m)))
     return sorted(out, key=lambda e: e.time_s)
 
 
