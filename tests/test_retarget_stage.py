@@ -195,7 +195,7 @@ def test_a_second_robot_needs_no_code(tmp_path: Path) -> None:
     sample = retarget(df, info, mini, dataclasses.replace(RetargetConfig(), **FAST), trial="mini")
     assert set(mini.joint_names) <= set(sample.frame.columns)
     assert_walkable(sample.frame, mini)
-    assert sample.meta["params"]["step_length_m"] <= 0.41 * mini.legs["l"].leg_length_m + 1e-9
+    assert sample.meta["params"]["step_length_m"] <= RetargetConfig().max_step_leg_ratio * mini.legs["l"].leg_length_m + 1e-9
 
 
 def test_fig7_png(example_sample, model, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
@@ -221,4 +221,4 @@ def test_fast_swings_are_lengthened_before_balance(model) -> None:  # type: igno
     assert got["min_zmp_margin_m"] >= 0.010
     p = sample.meta["params"]
     assert p["speed_mps"] > 0.15, p  # still fast: the lengthened swings ate into the double support
-    assert p["double_support_s"] >= 2 * 0.1 - 1e-6
+    assert p["double_support_s"] >= 2 * RetargetConfig().min_double_support_s - 1e-6

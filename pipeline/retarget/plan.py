@@ -53,11 +53,11 @@ class RetargetConfig:
     # scaling
     time_scaling: str = param("froude", choices=("froude", "fixed"), doc="t_R = t_H sqrt(L_R/L_H) or fixed")
     fixed_time_factor: float = param(1.0, min=0.01, max=100.0, doc="t_R / t_H when time_scaling = fixed")
-    max_speed_mps: float = param(0.10, unit="m/s", min=0.005, max=1.0, doc="fastest robot walk allowed")
-    min_period_s: float = param(2.0, unit="s", min=0.5, max=60.0, doc="shortest robot stride time allowed")
-    max_step_length_m: float = param(0.20, unit="m", min=0.01, max=0.5, doc="longest robot step (one swing)")
-    max_step_leg_ratio: float = param(0.41, min=0.05, max=1.5,
-                                      doc="longest robot step / its leg length (0.41: GOROBOT-II's 0.20 m)")
+    max_speed_mps: float = param(0.22, unit="m/s", min=0.005, max=1.0, doc="fastest robot walk allowed")
+    min_period_s: float = param(1.4, unit="s", min=0.5, max=60.0, doc="shortest robot stride time allowed")
+    max_step_length_m: float = param(0.34, unit="m", min=0.01, max=0.5, doc="longest robot step (one swing)")
+    max_step_leg_ratio: float = param(0.70, min=0.05, max=1.5,
+                                      doc="longest robot step / its leg length (0.70: GOROBOT-II's 0.34 m)")
     min_step_height_m: float = param(0.02, unit="m", min=0.005, max=0.2, doc="lowest swing clearance")
     max_step_height_m: float = param(0.05, unit="m", min=0.005, max=0.2, doc="highest swing clearance")
     k_hip_forward: float = param(0.0, min=0.0, max=10.0, doc="k_11 override (0 = from geometry)")
@@ -93,7 +93,7 @@ class RetargetConfig:
     limit_ramp_s: float = param(0.3, unit="s", min=0.01, max=5.0, doc="ts of the CoM-shift / quintic re-plan")
     max_com_shift_m: float = param(0.05, unit="m", min=0.0, max=0.2, doc="largest CoM shift tried")
     velocity_safety: float = param(0.9, min=0.1, max=1.0, doc="velocities are stretched to this share of the limit")
-    min_double_support_s: float = param(0.1, unit="s", min=0.0, max=5.0,
+    min_double_support_s: float = param(0.05, unit="s", min=0.0, max=5.0,
                                         doc="a lengthened swing takes its time from the double support down to this")
     swing_stretch_iterations: int = param(3, min=0, max=10,
                                           doc="re-plans lengthening the swings until their joint speeds fit the "
@@ -483,6 +483,7 @@ def retarget(
                     "robot_step_length_m": robot_len, "human_geometry": dataclasses.asdict(human),
                     "robot_geometry": dataclasses.asdict(robot),
                     "steady_human_span_s": [first.lift_s, steady[-1].land_s],
+                    "steady_human_events_s": [[w.lift_s, w.land_s] for w in steady],
                     "steady_robot_span_s": list(plan.phase_spans["steady"])},
         "limits": {"com_shifts": lim_report.shifts, "replanned_joints": [model.joint_names[j] for j in
                                                                            lim_report.replanned],

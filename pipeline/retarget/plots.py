@@ -35,6 +35,16 @@ def human_vs_robot_angles(sample: pd.DataFrame, meta: dict[str, Any], kinematics
     r0 = float(sc["steady_robot_span_s"][0])
     th = np.arange(h0, h1 + 1e-9, 1.0 / rate_hz)
     tr = r0 + (th - h0) * factor
+    events = sc.get("steady_human_events_s")
+    robot_steps = [st for st in meta.get("steps", []) if st.get("phase") == "steady"]
+    if events and len(events) == len(robot_steps):
+        # swings lengthened for the joint speeds (their time taken from the double support): map the
+        # person's lift-offs and landings onto the robot's, linearly in between
+        hx = np.asarray(events, dtype=float).ravel()
+        rx = np.array([[st["lift_s"], st["land_s"]] for st in robot_steps], dtype=float).ravel()
+        if np.all(np.diff(hx) > 0) and np.all(np.diff(rx) > 0):
+            tr = np.interp(th, hx, rx, left=np.nan, right=np.nan)
+            tr = np.where(np.isfinite(tr), tr, r0 + (th - h0) * factor)
     out: dict[str, np.ndarray] = {"time_human_s": th, "time_robot_s": tr}
     t_kin = kinematics["time_s"].to_numpy(float)
     t_rob = sample["time_s"].to_numpy(float)
