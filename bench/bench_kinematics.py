@@ -378,7 +378,7 @@ def print_tables(r: Mapping[str, Any]) -> None:
     print("|---|" + "---|" * len(cases))
     for k in keys:
         print(f"| {k} | " + " | ".join(_f(r["cases"][c]["angles_deg"][k], 2) for c in cases) + " |")
-    print("\nGait events against synthetic truth, MAE [ms] heel strike / toe off (bias):\n")
+    print("\nGait events against synthetic truth, MAE [ms] heel strike / toe off (bias; missed = none within 0.3 s):\n")
     labels = list(r["cases"][cases[0]]["events"])
     print("| method | " + " | ".join(cases) + " |")
     print("|---|" + "---|" * len(cases))
@@ -386,8 +386,11 @@ def print_tables(r: Mapping[str, Any]) -> None:
         cells = []
         for c in cases:
             e = r["cases"][c]["events"][lab]
+            # events farther than 0.3 s from any found one are missed, not in the MAE: say how many
+            miss = e["heel_strike"]["missed"] + e["toe_off"]["missed"]
             cells.append(f"{_f(e['heel_strike']['mae_ms'], 0)} / {_f(e['toe_off']['mae_ms'], 0)} "
-                         f"({_f(e['heel_strike']['bias_ms'], 0)} / {_f(e['toe_off']['bias_ms'], 0)})")
+                         f"({_f(e['heel_strike']['bias_ms'], 0)} / {_f(e['toe_off']['bias_ms'], 0)}"
+                         + (f"; {e['heel_strike']['missed']}+{e['toe_off']['missed']} missed)" if miss else ")"))
         print(f"| {lab} | " + " | ".join(cells) + " |")
     if r["real"]:
         print("\nGait events against real references, MAE [ms] heel strike / toe off (n; missed):\n")
