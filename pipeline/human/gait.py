@@ -304,7 +304,9 @@ def events_hybrid(
     standing: Array | None = None,
 ) -> list[Event]:
     """Landings by the heel's arrival at its stance height (:func:`refine_landings`), lift-offs by Zeni's
-    toe rule; the paper's rule (6) finds the stances both are matched to."""
+    toe rule; the paper's rule (6) finds the stances both are matched to. A lift-off without a Zeni
+    extremum near it (the first ones from a standing start) is where the toe rises
+    ``cfg.liftoff_delta_m`` above its stance low (:func:`_toe_rise`), not the paper's rule's (late)."""
     coarse, contact = events_foot_height(t, heel, toe, side, cfg, standing=standing)
     zeni = events_zeni(t, heel, toe, pelvis_origin, heading, side, cfg)
     if not coarse:
