@@ -164,7 +164,8 @@ CASES = {
 EXPECTED = {
     "one_step": ("retarget", "no measured double support"),
     "standing": ("retarget", "steady gait cycles"),
-    "backwards": ("retarget", "steady gait cycles"),
+    # gait events of a reversed walk depend on the event detector: no steady cycle, or no forward step
+    "backwards": ("retarget", ("steady gait cycles", "no walk", "steps go backwards")),
     "turning": ("retarget", "steady gait cycles"),
     "missing_leg": ("kinematics", "missing throughout"),
     "short": ("retarget", "steady gait cycles"),
@@ -180,7 +181,8 @@ def test_degenerate_walk_gets_a_clear_verdict(case: str, walk: Path, tmp_path: P
     stage, why = EXPECTED[case]
     if out["stopped"] is not None:
         assert (out["stopped"], case) == (stage, case), out["said"]
-        assert why in str(out["error"]) and case in str(out["error"]), out["error"]
+        whys = (why,) if isinstance(why, str) else why
+        assert any(w in str(out["error"]) for w in whys) and case in str(out["error"]), out["error"]
         if stage == "retarget" and case != "backwards":
             # no complete gait cycle: kinematics said so in its trust flags before retarget refused
             assert {"step_length_m", "stride_time_s", "speed_mps"} <= _untrusted(_kinematics_json(tmp_path / "p", case))
