@@ -27,6 +27,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from pipeline.kinematics import align_to_truth
 from pipeline.capture.synth import SynthConfig  # noqa: E402
 from pipeline.commands.clean import clean_file  # noqa: E402
 from pipeline.commands.ingest import ingest_file  # noqa: E402
@@ -74,29 +75,6 @@ def synth_trial(folder: Path, name: str, overrides: Mapping[str, Any]) -> tuple[
     truth, _ = read_parquet(folder / f"{name}.truth.parquet")
     truth_json = json.loads((folder / f"{name}.truth.json").read_text())
     return df, meta, truth.astype({c: float for c in truth.columns if truth[c].dtype.kind == "f"}), truth_json
-
-
-def align_to_truth(frame: pd.DataFrame, truth: pd.DataFrame) -> tuple[pd.DataFrame, float]:
-    """``frame`` with ingest's global heading and offset removed: the rotation about Z and the shift
-    that best map its pelvis path onto the truth's (2-D Kabsch), applied to every x/y position column
-    and to ``pelvis_yaw``. Returns the aligned frame and the rotation [deg]. Ingest turns the capture by
-    its *estimated* walking direction; a few tenths of a degree of that grow to centimetres over a walk,
-    which is ingest's error, not this stage's."""
-    p = frame[["pelvis_x", "pelvis_y"]].to_numpy(float)
-    q = truth[["pelvis_x", "pelvis_y"]].to_numpy(float)
-    ok = np.isfinite(p).all(axis=1) & np.isfinite(q).all(axis=1)
-    pm, qm = p[ok].mean(axis=0), q[ok].mean(axis=0)
-    h = (p[ok] - pm).T @ (q[ok] - qm)
-    ang = float(np.arctan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1]))
-    c, s = np.cos(ang), np.sin(ang)
-    out = frame.copy()
-    for col in frame.columns:
-        if col.endswith("_x") and col[:-2] + "_y" in frame.columns:
-            x, y = frame[col].to_numpy(float) - pm[0], frame[col[:-2] + "_y"].to_numpy(float) - pm[1]
-            out[col] = c * x - s * y + qm[0]
-            out[col[:-2] + "_y"] = s * x + c * y + qm[1]
-    out["pelvis_yaw"] = frame["pelvis_yaw"] + ang
-    return out, float(np.degrees(ang))
 
 
 def centre_rms_mm(est: np.ndarray, truth: pd.DataFrame, joint: str, side: str) -> float:

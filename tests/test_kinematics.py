@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
+from pipeline.kinematics import align_to_truth
 from pipeline.cli import main
 from pipeline.config import DEFAULT_CONFIG, load_section
 from pipeline.errors import ConfigError, TrialUnusable
@@ -42,29 +43,6 @@ def _synth(folder: Path, name: str, **over: Any) -> Path:
     return tracks
 
 
-def _align_to_truth(frame: pd.DataFrame, truth: pd.DataFrame) -> tuple[pd.DataFrame, float]:
-    """``frame`` with ingest's global heading and offset removed: the rotation about Z and the shift
-    that best map its pelvis path onto the truth's (2-D Kabsch), applied to every x/y position column
-    and to ``pelvis_yaw``. Returns the aligned frame and the rotation [deg]. Ingest turns the capture by
-    its *estimated* walking direction; a few tenths of a degree of that grow to centimetres over a walk,
-    which is ingest's error, not this stage's."""
-    p = frame[["pelvis_x", "pelvis_y"]].to_numpy(float)
-    q = truth[["pelvis_x", "pelvis_y"]].to_numpy(float)
-    ok = np.isfinite(p).all(axis=1) & np.isfinite(q).all(axis=1)
-    pm, qm = p[ok].mean(axis=0), q[ok].mean(axis=0)
-    h = (p[ok] - pm).T @ (q[ok] - qm)
-    ang = float(np.arctan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1]))
-    c, s = np.cos(ang), np.sin(ang)
-    out = frame.copy()
-    for col in frame.columns:
-        if col.endswith("_x") and col[:-2] + "_y" in frame.columns:
-            x, y = frame[col].to_numpy(float) - pm[0], frame[col[:-2] + "_y"].to_numpy(float) - pm[1]
-            out[col] = c * x - s * y + qm[0]
-            out[col[:-2] + "_y"] = s * x + c * y + qm[1]
-    out["pelvis_yaw"] = frame["pelvis_yaw"] + ang
-    return out, float(np.degrees(ang))
-
-
 @pytest.fixture(scope="module")
 def synth_walk(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """A 1.2 m/s synthetic walk at 120 Hz, 1 mm noise, low occlusion, through the kinematics CLI."""
@@ -76,7 +54,7 @@ def synth_walk(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     frame, meta = read_parquet(out)
     truth, _ = read_parquet(folder / "walk.truth.parquet")
     truth = truth.astype({c: float for c in truth.columns if truth[c].dtype.kind == "f"})
-    aligned, heading_err = _align_to_truth(frame, truth)
+    aligned, heading_err = align_to_truth(frame, truth)
     assert abs(heading_err) < 1.0  # ingest's walking direction
     return {"folder": folder, "tracks": tracks, "out": out, "frame": aligned, "raw_frame": frame, "meta": meta,
             "summary": json.loads((folder / "kin" / "walk.json").read_text()),
