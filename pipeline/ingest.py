@@ -59,6 +59,9 @@ class IngestConfig:
                                          doc="a trial whose heading spans more than this is turning")
     turning_chord_m: float = param(1.0, unit="m", min=0.05, max=20.0,
                                    doc="heading measured over pelvis displacements of this length")
+    c3d_read_timeout_s: float = param(60.0, unit="s", min=0.0, max=3600.0,
+                                      doc="a C3D reader (ezc3d, in a child process) is stopped after this "
+                                          "long and the file refused; 0 = read in-process, no limit")
 
 
 @dataclass

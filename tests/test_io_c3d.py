@@ -93,3 +93,110 @@ def test_garbage_is_an_input_error(tmp_path: Path, content: bytes) -> None:
     p.write_bytes(content)
     with pytest.raises(InputError):
         read_c3d(p)
+
+
+# --- damaged files: checked before ezc3d, ezc3d in a child process with a time limit -------------------
+
+BAD = Path(__file__).resolve().parent / "data" / "bad"
+
+
+def _small_c3d(tmp_path: Path) -> bytes:
+    """Bytes of a valid 3-marker, 5-frame C3D written by ezc3d (Intel, float frames)."""
+    pts = np.full((5, 3, 3), 500.0)
+    return _write_c3d(tmp_path / "ok.c3d", ("LASI", "RASI", "LHEE"), pts).read_bytes()
+
+
+def _record(data: bytes, name: bytes) -> int:
+    """Byte offset of the parameter record called ``name`` (its name-length byte)."""
+    return data.index(name, 512) - 2
+
+
+def test_ezc3d_hang_is_refused_before_ezc3d(tmp_path: Path) -> None:
+    """Regression (fuzzer): the C3D whose ANALOG:FORMAT dimension count was overwritten (127 dimensions,
+    ezc3d loops for hours) is an InputError naming the record's byte offset, without calling ezc3d."""
+    with pytest.raises(InputError) as info:
+        read_c3d(BAD / "ezc3d_hang_dimensions.c3d", timeout_s=5.0)
+    msg = str(info.value)
+    assert "byte offset 1011" in msg and "'FORMAT'" in msg and "127 dimensions" in msg
+
+
+def test_reader_that_hangs_is_stopped_by_the_configured_timeout(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                               config_path: Path) -> None:
+    """With the parameter check switched off, ezc3d hangs on the damaged file: walklib ingest stops it
+    after [ingest] c3d_read_timeout_s and reports one error line naming the file; no output."""
+    from click.testing import CliRunner
+
+    from pipeline.cli import main
+
+    monkeypatch.setattr("pipeline.io.c3d._check_parameters", lambda *a: None)
+    cfg = tmp_path / "pipeline.toml"
+    text = config_path.read_text()
+    assert "c3d_read_timeout_s = 60.0" in text
+    cfg.write_text(text.replace("c3d_read_timeout_s = 60.0", "c3d_read_timeout_s = 1.5"))
+    out = tmp_path / "o.parquet"
+    r = CliRunner().invoke(main, ["ingest", str(BAD / "ezc3d_hang_dimensions.c3d"), "-o", str(out),
+                                  "--config", str(cfg)])
+    errors = [ln for ln in r.output.splitlines() if ln.startswith("error:")]
+    assert r.exit_code == 1 and len(errors) == 1, r.output
+    assert "ezc3d_hang_dimensions.c3d" in errors[0] and "did not finish within 1.5 s" in errors[0]
+    assert not out.exists()
+
+
+def test_reader_crash_in_the_child_is_an_input_error() -> None:
+    """A reader that segfaults kills only its child process: the caller gets an InputError naming the signal."""
+    import faulthandler
+
+    from pipeline.io.c3d import run_isolated
+
+    with pytest.raises(InputError, match="crashed \\(SIGSEGV\\)"):
+        run_isolated(faulthandler._sigsegv, (), timeout_s=30.0, path="x.c3d", what="ezc3d")
+    assert run_isolated(sum, ([1, 2, 3],), timeout_s=30.0, path="x.c3d", what="sum") == 6
+
+
+def test_truncated_frame_data_names_the_frame() -> None:
+    """A C3D cut inside its frame data names the first incomplete frame (ezc3d silently returned fewer frames)."""
+    with pytest.raises(InputError) as info:
+        read_c3d(BAD / "truncated_frames.c3d")
+    assert info.value.frame == 3 and "truncated" in str(info.value)
+
+
+def _set(data: bytes, offset: int, value: bytes) -> bytes:
+    return data[:offset] + value + data[offset + len(value):]
+
+
+DAMAGE = {
+    # name: (how to damage the bytes of _small_c3d, words the message must hold)
+    "parameter pointer 1": (lambda d: _set(d, 0, b"\x01"), "parameter section pointer 1"),
+    "parameter section past the end": (lambda d: _set(d, 512 + 2, b"\xff"), "has 255 blocks"),
+    "processor type": (lambda d: _set(d, 512 + 3, b"\x07"), "processor type 7"),
+    "group id 0": (lambda d: _set(d, _record(d, b"RATE") + 1, b"\x00"), "group id 0"),
+    "data type 3": (lambda d: _set(d, _record(d, b"UNITS") + 2 + 5 + 2, b"\x03"), "data type 3"),
+    "8 dimensions": (lambda d: _set(d, _record(d, b"UNITS") + 2 + 5 + 3, b"\x08"), "8 dimensions"),
+    "huge dimensions": (lambda d: _set(d, _record(d, b"LABELS") + 2 + 6 + 4, b"\xff\xff"), "run past the end"),
+    "offset outside": (lambda d: _set(d, _record(d, b"UNITS") + 2 + 5, b"\xff\x7f"), "offset to the next record"),
+    "data inside parameters": (lambda d: _set(d, 16, b"\x02\x00"), "inside the parameter section"),
+    "analog channels 0": (lambda d: _set(_set(d, 4, b"\x04\x00"), 18, b"\x00\x00"), "0 per channel"),
+    "last before first": (lambda d: _set(d, 6, b"\x09\x00"), "is before first frame"),
+}
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGE))
+def test_damaged_header_or_parameters_name_the_byte(tmp_path: Path, damage: str) -> None:
+    """One impossible header or parameter field is an InputError naming its byte offset (or frame)."""
+    good = _small_c3d(tmp_path)
+    fn, words = DAMAGE[damage]
+    bad = fn(good)
+    assert bad != good and len(bad) == len(good)
+    p = tmp_path / "bad.c3d"
+    p.write_bytes(bad)
+    with pytest.raises(InputError) as info:
+        read_c3d(p)
+    assert words in str(info.value) and ("byte offset" in str(info.value) or info.value.frame is not None)
+
+
+def test_in_process_reading_gives_the_same_capture(shared_data: Path) -> None:
+    """c3d_read_timeout_s = 0 reads in this process: the same capture as through the child process."""
+    f = shared_data / "opensim-core" / "walking2.c3d"
+    a, b = read_c3d(f), read_c3d(f, timeout_s=0)
+    assert a.labels == b.labels and a.nominal_rate_hz == b.nominal_rate_hz
+    np.testing.assert_array_equal(a.positions, b.positions)

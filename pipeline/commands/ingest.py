@@ -28,7 +28,7 @@ def read_capture(path: str | Path, cfg: IngestConfig | None = None) -> RawCaptur
     if name.endswith(".c3d"):
         from pipeline.io.c3d import read_c3d
 
-        return read_c3d(p)
+        return read_c3d(p, timeout_s=cfg.c3d_read_timeout_s)
     if name.endswith((".trc", ".trc.gz")):
         from pipeline.io.trc import read_trc
 
