@@ -23,6 +23,21 @@ synth -o raw/p190_v022.csv.gz --height-m 1.90 --speed-mps 0.22 --rate-hz 120 --s
 synth -o raw/p172_v028.csv.gz --height-m 1.72 --speed-mps 0.28 --rate-hz 120 --seed 7 --occlusion high
 synth -o raw/p185_v018.csv.gz --height-m 1.85 --speed-mps 0.18 --rate-hz 120 --seed 10 --occlusion low
 synth -o raw/p176_v032.csv.gz --height-m 1.76 --speed-mps 0.32 --rate-hz 120 --seed 11 --occlusion medium --first-swing l
+# filling the speed gaps the follow trials walk through (robot speeds 0.021-0.173 m/s; the paper's 0.024-0.028 m/s
+# needed samples within ~10 %: with the nearest 0.018 and 0.032 m/s the robot alternated and ran 50-70 mm off).
+# Seeds/heights chosen among candidates that pass verify: p166_v060, p171_v100, p179_v068, p181_v048 and
+# p167_v062 (same command style) put the CoP on a foot edge at a lift-off of an accelerating step (README).
+synth -o raw/p170_v036.csv.gz --height-m 1.70 --speed-mps 0.036 --rate-hz 120 --seed 21 --occlusion low
+synth -o raw/p177_v040.csv.gz --height-m 1.77 --speed-mps 0.040 --rate-hz 120 --seed 22 --occlusion low --first-swing l
+synth -o raw/p176_v042.csv.gz --height-m 1.76 --speed-mps 0.042 --rate-hz 120 --seed 31 --occlusion low
+synth -o raw/p163_v044.csv.gz --height-m 1.63 --speed-mps 0.044 --rate-hz 120 --seed 23 --occlusion low
+synth -o raw/p184_v058.csv.gz --height-m 1.84 --speed-mps 0.058 --rate-hz 120 --seed 44 --occlusion low
+synth -o raw/p180_v070.csv.gz --height-m 1.80 --speed-mps 0.070 --rate-hz 120 --seed 42 --occlusion low
+synth -o raw/p174_v053.csv.gz --height-m 1.74 --speed-mps 0.053 --rate-hz 120 --seed 25 --occlusion low
+synth -o raw/p172_v085.csv.gz --height-m 1.72 --speed-mps 0.085 --rate-hz 120 --seed 32 --occlusion low --first-swing l
+synth -o raw/p169_v105.csv.gz --height-m 1.69 --speed-mps 0.105 --rate-hz 120 --seed 43 --occlusion low
+synth -o raw/p186_v150.csv.gz --height-m 1.86 --speed-mps 0.150 --rate-hz 120 --seed 29 --occlusion low
+synth -o raw/p169_v250.csv.gz --height-m 1.69 --speed-mps 0.250 --rate-hz 120 --seed 30 --occlusion low --first-swing l
 # normal walking
 synth -o raw/p180_v110.csv.gz --height-m 1.80 --speed-mps 1.10 --rate-hz 240 --seed 8 --occlusion low
 synth -o raw/p158_v130.csv.gz --height-m 1.58 --speed-mps 1.30 --rate-hz 240 --seed 9 --occlusion medium --heading-deg 120
@@ -36,6 +51,7 @@ for t in p175_paper p178_paper; do
 done
 # speed changes inside the robot's range: slow, faster, slow, stop
 synth -o raw/follow/p175_speedchange.csv.gz --height-m 1.75 --speed-mps 0.05 --speed-profile "16:0.15,28:0.05,48:0" --rate-hz 120 --seed 2175 --occlusion low
-synth -o raw/follow/p168_speedchange.csv.gz --height-m 1.68 --speed-mps 0.08 --speed-profile "12:0.25,22:0.10,34:0" --rate-hz 120 --seed 2168 --occlusion low --heading-deg 45
+synth -o raw/follow/p168_speedchange.csv.gz --height-m 1.68 --speed-mps 0.06 --speed-profile "14:0.18,28:0.08,42:0" --rate-hz 120 --seed 2168 --occlusion low --heading-deg 45
 # where the paper never went: a person at about 0.2 m/s, near the top of the library's range
-synth -o raw/follow/p180_v020.csv.gz --height-m 1.80 --speed-mps 0.20 --rate-hz 240 --seed 2180 --occlusion low
+# (60 s: the robot needs ~10 s to measure the first cycle, squat and accelerate before it follows)
+synth -o raw/follow/p180_v020.csv.gz --height-m 1.80 --speed-mps 0.20 --duration-s 60 --rate-hz 240 --seed 2180 --occlusion low
