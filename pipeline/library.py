@@ -479,53 +479,181 @@ def _write_version(
 
 
 # --- checking -----------------------------------------------------------------------------------------
-def check_library(path: str | Path) -> list[str]:
-    """Every problem found in a library (empty = sound): manifest hashes, schemas, sorted unique ids,
-    one row group per sample, every index row has its rows (count and data sha256) and no others."""
+LIBRARY_FILES: tuple[str, ...] = ("index.parquet", "samples.parquet", "rejected.parquet")
+# the processed/ folders a library is built from, and what each holds for an index row
+SOURCE_DIRS: dict[str, str] = {"samples": "sample", "verified": "verify record", "kinematics": "source trial"}
+
+
+def check_library(path: str | Path, *, sources: str | Path | None = None) -> list[str]:
+    """Every problem found in a library (empty = sound), one line each, naming the file and what is wrong.
+
+    The library itself: manifest.json (format version, version name, the sha256 of the three files,
+    counts); each Parquet file readable (a truncated or corrupted file is a problem line, never an
+    exception); the index and rejected schemas (missing, mistyped or unexpected columns: schema drift)
+    and the samples layout (sample_id, time_s, the joints the metadata lists, all float64, phase,
+    support); sorted unique ids; row counts (index rows vs manifest and metadata, rejected rows,
+    samples.parquet rows vs the index's n_rows); one row group per sample with the index's n_rows and
+    data_sha256; no rows without an index row. With ``sources`` (the processed/ folder the library was
+    built from) also :func:`check_sources`, every source folder required.
+    """
     try:
         folder = resolve_library(path)
     except WalklibError as exc:
         return [str(exc)]
     problems: list[str] = []
+    manifest = _check_manifest(folder, problems)
+    index = _read_table(folder / "index.parquet", problems)
+    rejected = _read_table(folder / "rejected.parquet", problems)
+    pf = _open_parquet(folder / "samples.parquet", problems)
+    if index is not None and rejected is not None and pf is not None:
+        n_before = len(problems)
+        _check_schemas(index, rejected, pf, problems)
+        if len(problems) == n_before:  # with a wrong schema the row checks would only add noise
+            _check_samples_meta(pf, problems)
+            _check_counts(index, rejected, pf, manifest, problems)
+            _check_rows(index, pf, problems)
+    if sources is not None and index is not None:
+        problems += check_sources(folder, sources, required=True).problems
+    return problems
+
+
+def _short(exc: BaseException) -> str:
+    """An exception as one short line (pyarrow messages can span lines and repeat the path)."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
+def _check_manifest(folder: Path, problems: list[str]) -> dict[str, Any]:
+    """manifest.json: readable, this format, its version name = its hashes, each file's sha256."""
     try:
         manifest = json.loads((folder / "manifest.json").read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        return [f"manifest.json unreadable: {exc}"]
-    for name, want in (manifest.get("files") or {}).items():
+        if not isinstance(manifest, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, ValueError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        problems.append(f"manifest.json: unreadable ({_short(exc)})")
+        manifest = {}
+    files = manifest.get("files") if isinstance(manifest.get("files"), dict) else {}
+    if manifest:
+        if manifest.get("format_version") != FORMAT_VERSION:
+            problems.append(f"manifest.json: format_version {manifest.get('format_version')!r}, "
+                            f"this walklib writes and checks {FORMAT_VERSION}")
+        version = hashlib.sha256(json.dumps(files, sort_keys=True).encode()).hexdigest()[:16]
+        if manifest.get("version") != version:
+            problems.append(f"manifest.json: version {manifest.get('version')!r} is not the hash of its file "
+                            f"hashes ({version}): the manifest was edited")
+    for name in LIBRARY_FILES:
         f = folder / name
         if not f.is_file():
             problems.append(f"{name}: missing")
-        elif artifacts.sha256_file(f) != want:
+        elif manifest and name not in files:
+            problems.append(f"manifest.json: no sha256 for {name}")
+        elif manifest and artifacts.sha256_file(f) != files[name]:
             problems.append(f"{name}: sha256 differs from manifest.json (file changed or corrupted)")
+    return manifest
+
+
+def _read_table(f: Path, problems: list[str]) -> pa.Table | None:
+    if not f.is_file():
+        return None  # reported by the manifest check
     try:
-        index = pq.read_table(folder / "index.parquet")
-        pf = pq.ParquetFile(folder / "samples.parquet")
-        rejected = pq.read_table(folder / "rejected.parquet")
-    except (pa.ArrowException, OSError) as exc:
-        return [*problems, f"unreadable Parquet: {exc}"]
-    n_hash_problems = len(problems)
-    for name, table, types in (("index.parquet", index, INDEX_TYPES), ("rejected.parquet", rejected, REJECTED_TYPES)):
+        return pq.read_table(f)
+    except Exception as exc:  # noqa: BLE001 - any reader error on a damaged file is a finding, not a crash
+        problems.append(f"{f.name}: unreadable Parquet, truncated or corrupted ({_short(exc)})")
+        return None
+
+
+def _open_parquet(f: Path, problems: list[str]) -> pq.ParquetFile | None:
+    if not f.is_file():
+        return None
+    try:
+        return pq.ParquetFile(f)
+    except Exception as exc:  # noqa: BLE001 - as in _read_table
+        problems.append(f"{f.name}: unreadable Parquet, truncated or corrupted ({_short(exc)})")
+        return None
+
+
+def _schema_meta(schema: pa.Schema, name: str, problems: list[str]) -> dict[str, Any]:
+    try:
+        meta = artifacts.read_meta_from_schema(schema, name)
+    except InputError:
+        problems.append(f"{name}: walklib metadata is not valid JSON")
+        return {}
+    if not meta:
+        problems.append(f"{name}: no walklib metadata")
+    return meta
+
+
+def _check_schemas(index: pa.Table, rejected: pa.Table, pf: pq.ParquetFile, problems: list[str]) -> None:
+    """Columns and types of the three tables against this format (drift = missing, mistyped or extra)."""
+    for name, schema, types in (("index.parquet", index.schema, INDEX_TYPES),
+                                ("rejected.parquet", rejected.schema, REJECTED_TYPES)):
         for col, typ in types.items():
-            if col not in table.schema.names:
+            if col not in schema.names:
                 problems.append(f"{name}: column {col} missing")
-            elif table.schema.field(col).type != typ:
-                problems.append(f"{name}: column {col} is {table.schema.field(col).type}, expected {typ}")
+            elif schema.field(col).type != typ:
+                problems.append(f"{name}: column {col} is {schema.field(col).type}, expected {typ}")
+        extra = [c for c in schema.names if c not in types]
+        if extra:
+            problems.append(f"{name}: unexpected column(s) {', '.join(extra)} (format_version {FORMAT_VERSION} "
+                            "has no such column: schema drift)")
     sschema = pf.schema_arrow
     names = sschema.names
     if names[:2] != list(SAMPLE_FIXED) or names[-2:] != list(SAMPLE_TRAILING):
         problems.append(f"samples.parquet: columns must be sample_id, time_s, <joints>, phase, support; found {names}")
-    if len(problems) > n_hash_problems:  # wrong schema: the row checks below would only add noise
-        return problems
+        return
+    want = {"sample_id": pa.string(), "time_s": pa.float64(), "phase": pa.string(), "support": pa.string()}
+    for col in names:
+        typ = want.get(col, pa.float64())
+        got = sschema.field(col).type
+        if got != typ and not (typ == pa.string() and got == pa.large_string()):  # same values, 64-bit offsets
+            problems.append(f"samples.parquet: column {col} is {sschema.field(col).type}, expected {typ}")
+
+
+def _check_samples_meta(pf: pq.ParquetFile, problems: list[str]) -> None:
+    """samples.parquet's metadata lists its joint columns, in order."""
+    names = pf.schema_arrow.names
+    joints = _schema_meta(pf.schema_arrow, "samples.parquet", problems).get("joints")
+    if joints is not None and list(joints) != names[2:-2]:
+        problems.append(f"samples.parquet: joint columns {names[2:-2]} differ from the metadata's joints {joints}")
+
+
+def _check_counts(index: pa.Table, rejected: pa.Table, pf: pq.ParquetFile, manifest: Mapping[str, Any],
+                  problems: list[str]) -> None:
+    """Row counts: index vs manifest and index metadata, rejected vs manifest, samples rows vs n_rows."""
+    n = index.num_rows
+    meta = _schema_meta(index.schema, "index.parquet", problems)
+    for where, rec in (("manifest.json", manifest), ("the index metadata", meta)):
+        if rec and rec.get("n_samples") != n:
+            problems.append(f"row count: index.parquet has {n} rows, {where} says {rec.get('n_samples')} samples")
+    if manifest and manifest.get("n_rejected") != rejected.num_rows:
+        problems.append(f"row count: rejected.parquet has {rejected.num_rows} rows, manifest.json says "
+                        f"{manifest.get('n_rejected')}")
+    want = sum(int(v or 0) for v in index.column("n_rows").to_pylist())
+    have = pf.metadata.num_rows
+    if have != want:
+        problems.append(f"row count: samples.parquet has {have} rows, the index's n_rows add up to {want}")
+    if pf.num_row_groups != n:
+        problems.append(f"row count: samples.parquet has {pf.num_row_groups} row groups, the index {n} samples "
+                        "(one row group per sample)")
+
+
+def _check_rows(index: pa.Table, pf: pq.ParquetFile, problems: list[str]) -> None:
+    """Sorted unique ids; each row group one sample with the index's n_rows and data_sha256, time increasing."""
     ids = index.column("sample_id").to_pylist()
-    if ids != sorted(ids) or len(set(ids)) != len(ids):
-        problems.append("index.parquet: sample_id not sorted and unique")
+    if any(i is None for i in ids):
+        problems.append(f"index.parquet: row {ids.index(None)} has no sample_id")
+        ids = [i or "" for i in ids]
+    bad = next((k for k in range(1, len(ids)) if not ids[k - 1] < ids[k]), None)
+    if bad is not None:
+        problems.append(f"index.parquet: sample_id not sorted and unique: {ids[bad - 1]!r} then {ids[bad]!r} "
+                        f"(rows {bad - 1}, {bad})")
     expect = {r["sample_id"]: r for r in index.select(["sample_id", "n_rows", "data_sha256"]).to_pylist()}
     seen: list[str] = []
     for g in range(pf.num_row_groups):
         try:
             rg = pf.read_row_group(g).to_pandas()
-        except (pa.ArrowException, OSError) as exc:
-            problems.append(f"samples.parquet: row group {g} unreadable: {exc}")
+        except Exception as exc:  # noqa: BLE001 - a damaged page is a finding, not a crash
+            problems.append(f"samples.parquet: row group {g} unreadable, corrupted ({_short(exc)})")
             continue
         gid = rg["sample_id"].unique()
         if len(gid) != 1:
@@ -548,7 +676,82 @@ def check_library(path: str | Path) -> list[str]:
         problems.append("samples.parquet: row groups not sorted by sample_id (or an id repeats)")
     for sid in sorted(set(expect) - set(seen)):
         problems.append(f"index row {sid} has no rows in samples.parquet")
-    return problems
+
+
+@dataclass
+class SourceCheck:
+    """What :func:`check_sources` compared: the folder, files whose sha256 matched, problems, notes."""
+
+    sources: Path
+    matched: int = 0
+    problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+def default_sources(path: str | Path) -> Path:
+    """The processed/ folder a library was built from: the folder holding the library link (its
+    versions live in ``<link>.versions/`` beside it), for the link or a version directory alike."""
+    folder = resolve_library(path)
+    return folder.parent.parent if folder.parent.name.endswith(VERSIONS_SUFFIX) else folder.parent
+
+
+def check_sources(path: str | Path, sources: str | Path | None = None, *, required: bool = False) -> SourceCheck:
+    """Compare each index row's recorded sha256 with its source files where they are now.
+
+    Under ``sources`` (default :func:`default_sources`): ``samples/<id>.parquet`` against the row's
+    ``sample_sha256``, ``verified/<id>.json`` against the build's provenance (``verified_sha256``),
+    ``kinematics/<source_trial>.parquet`` against the row's ``source_sha256``. Each changed or missing file
+    is one problem line. A source folder that is absent altogether is a problem when ``required``, else a
+    note (a library copied without its processed/ tree).
+    """
+    folder = resolve_library(path)
+    src = Path(sources) if sources is not None else default_sources(folder)
+    out = SourceCheck(src)
+    try:
+        index = pq.read_table(folder / "index.parquet",
+                              columns=["sample_id", "source_trial", "source_sha256", "sample_sha256"])
+        meta = artifacts.read_meta_from_schema(index.schema, "index.parquet")
+    except Exception as exc:  # noqa: BLE001 - reported (once) by check_library as well
+        out.problems.append(f"index.parquet: unreadable ({_short(exc)}): source files not checked")
+        return out
+    inputs = ((meta.get("provenance") or {}).get("inputs") or {}) if isinstance(meta, dict) else {}
+    present = [d for d in SOURCE_DIRS if (src / d).is_dir()]
+    for d in SOURCE_DIRS:
+        if d not in present:
+            line = (f"sources: no {d}/ folder under {src}: {SOURCE_DIRS[d]} files not checked"
+                    + ("" if sources is not None else " (give --sources DIR if they are elsewhere)"))
+            (out.problems if required else out.notes).append(line)
+    if "verified" in present and not inputs:
+        out.problems.append("index.parquet: its metadata records no verify-record hashes (provenance.inputs)")
+    hashed: dict[Path, str] = {}
+    for row in index.to_pylist():
+        sid = str(row["sample_id"])
+        trial = str(row["source_trial"] or "")
+        try:
+            artifacts.check_trial_id(sid)
+            artifacts.check_trial_id(trial)
+        except InputError:
+            out.problems.append(f"sample {sid!r}: id or source trial {trial!r} is not a plain name: sources not checked")
+            continue
+        wanted = {"samples": (f"{sid}.parquet", row["sample_sha256"]),
+                  "verified": (f"{sid}.json", (inputs.get(sid) or {}).get("verified_sha256")),
+                  "kinematics": (f"{trial}.parquet", row["source_sha256"])}
+        for d in present:
+            name, want = wanted[d]
+            f = src / d / name
+            what = f"{SOURCE_DIRS[d]} {d}/{name}"
+            if not want:
+                out.problems.append(f"sample {sid}: the library records no sha256 for its {what}")
+            elif not f.is_file():
+                out.problems.append(f"sample {sid}: {what} is missing (under {src})")
+            else:
+                got = hashed.get(f) or hashed.setdefault(f, artifacts.sha256_file(f))
+                if got != want:
+                    out.problems.append(f"sample {sid}: {what} changed since the library was built "
+                                        f"(sha256 {got[:12]}..., recorded {str(want)[:12]}...)")
+                else:
+                    out.matched += 1
+    return out
 
 
 # --- reading and querying -----------------------------------------------------------------------------

@@ -17,12 +17,21 @@ from pipeline.commands._common import config_option
               default=None, help="Where the sample Parquet files are (default: as recorded in each verify JSON).")
 @click.option("--check", "check_dir", type=click.Path(path_type=Path), default=None,
               help="Check an existing library instead of building one (exit 1 on any problem).")
+@click.option("--sources", "sources_dir", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
+              help="With --check: the folder holding the samples/, verified/ and kinematics/ the library was built "
+                   "from (default: the folder holding the library link, e.g. processed/; then an absent folder "
+                   "is a note, not an error).")
+@click.option("--no-sources", is_flag=True, default=False,
+              help="With --check: check the library folder only, not its source files.")
 @config_option
 def command(verified: Path | None, output: Path | None, samples_dir: Path | None, check_dir: Path | None,
-            config_path: Path) -> None:
+            sources_dir: Path | None, no_sources: bool, config_path: Path) -> None:
     """Build the library from the verify JSONs in VERIFIED (written as a new version, swapped in atomically).
 
     Only samples that passed verification go in; the others are listed in rejected.parquet with reasons.
+    With --check DIR, check a library instead: its files (manifest hashes, readable Parquet, schemas,
+    sorted ids, row counts, every index row's rows) and that each sample's source files (sample Parquet,
+    verify JSON, kinematics Parquet) still have the sha256 the build recorded; one line per problem.
     """
     from pipeline import library
     from pipeline.config import load_section, section_sha256
@@ -31,13 +40,20 @@ def command(verified: Path | None, output: Path | None, samples_dir: Path | None
     try:
         if check_dir is not None:
             problems = library.check_library(check_dir)
+            sources = None
+            if not no_sources and not any("not a walklib library" in p for p in problems):
+                sources = library.check_sources(check_dir, sources_dir, required=sources_dir is not None)
+                problems += [p for p in sources.problems if p not in problems]
+                for note in sources.notes:
+                    click.echo(f"note: {note}")
             for p in problems:
                 click.echo(f"error: {p}", err=True)
             if problems:
                 raise SystemExit(1)
             folder = library.resolve_library(check_dir)
             n = len(library.read_index(folder))
-            click.echo(f"library {folder.name}: {n} samples, ok")
+            checked = f"; {sources.matched} source files match under {sources.sources}" if sources else ""
+            click.echo(f"library {folder.name}: {n} samples, ok{checked}")
             return
         if verified is None or output is None:
             raise click.UsageError("give VERIFIED and -o OUTPUT (or --check DIR)")
