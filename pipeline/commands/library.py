@@ -41,7 +41,9 @@ def command(verified: Path | None, output: Path | None, samples_dir: Path | None
         if check_dir is not None:
             problems = library.check_library(check_dir)
             sources = None
-            if not no_sources and not any("not a walklib library" in p for p in problems):
+            # (an unreadable index is reported once, by check_library: no source rows to compare)
+            if not no_sources and not any("not a walklib library" in p or p.startswith("index.parquet: unreadable")
+                                          for p in problems):
                 sources = library.check_sources(check_dir, sources_dir, required=sources_dir is not None)
                 problems += [p for p in sources.problems if p not in problems]
                 for note in sources.notes:
