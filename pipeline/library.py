@@ -809,17 +809,17 @@ def query(
     Returns:
         The ranked index rows (best first) with added columns ``rank`` (1 = best), ``s_ret`` and
         ``body_distance`` (dimensionless; 0 when the target has no body features).
+
+    The ranking is :class:`pipeline.retrieval.RetrievalIndex`'s (exact: the same rows, order and values as
+    s_ret + rank_with_ties over every row), built on the first query of ``index`` and reused while
+    ``index`` is unchanged (:func:`pipeline.retrieval.cached_index`). Building the returned frame costs
+    more than the ranking: a caller querying every cycle should hold a ``RetrievalIndex`` itself.
     """
-    score = similarity.s_ret(
-        index["step_length_m"].to_numpy(), index["period_s"].to_numpy(), index["speed_mps"].to_numpy(),
-        target_step_length_m=target.step_length_m, target_period_s=target.period_s,
-        target_speed_mps=target.speed_mps, weights=weights,
-    )
-    feats = {k: index[k].to_numpy() for k in similarity.BODY_FEATURES if k in index.columns}
-    dist = similarity.body_distance(feats, dict(target.body)) if len(index) else np.zeros(0)
-    order = similarity.rank_with_ties(score, dist, tie_tolerance=tie_tolerance, top_k=top_k)
-    out = index.iloc[order].reset_index(drop=True).copy()
+    from pipeline import retrieval
+
+    ranked = retrieval.cached_index(index, weights=weights, tie_tolerance=tie_tolerance).query(target, top_k)
+    out = index.iloc[ranked.positions].reset_index(drop=True)
     out.insert(0, "rank", np.arange(1, len(out) + 1))
-    out.insert(1, "s_ret", score[order])
-    out.insert(2, "body_distance", dist[order])
+    out.insert(1, "s_ret", ranked.s_ret)
+    out.insert(2, "body_distance", ranked.body_distance)
     return out
