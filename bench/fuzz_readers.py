@@ -26,12 +26,13 @@ import io
 import json
 import os
 import random
+import signal
 import subprocess
 import sys
 import tempfile
 import time
 import traceback
-from collections import Counter
+from collections import Counter, defaultdict
 from collections.abc import Callable
 from pathlib import Path
 
@@ -299,8 +300,32 @@ def mutate(name: str, data: bytes, choose: Choose) -> tuple[bytes, list[str]]:
 
 
 # --- running a case -------------------------------------------------------------------------------------
+OUTCOMES = ("passed", "input_error", "reader_timeout", "reader_crash", "bad_message", "unhandled", "hang")
+FINDINGS = ("reader_timeout", "reader_crash", "bad_message", "unhandled", "hang")  # each one is kept and printed
+
+
+class CaseHang(BaseException):
+    """The per-case watchdog fired (SIGALRM): the ingest job ran longer than --case-timeout-s."""
+
+
+def reader_of(name: str) -> str:
+    """The reader (and layout) a seed file exercises, from its name."""
+    if name.endswith(".c3d"):
+        return "c3d"
+    if name.endswith(".trc"):
+        return "trc"
+    return {"wide.csv": "phasespace_csv_wide", "wide.csv.gz": "phasespace_csv_wide_gzip",
+            "long.csv": "phasespace_csv_long", "mhad.txt": "phasespace_mhad"}[name]
+
+
 def run_case(path: Path, out_dir: Path, config_path: Path) -> tuple[str, str | None]:
-    """('passed' | 'input_error' | 'bad_message' | 'unhandled', detail). Runs the whole ingest job."""
+    """(outcome, detail) of the whole ingest job on one file; outcome in OUTCOMES.
+
+    ``input_error``: an InputError whose message starts with the file name (detail ``positioned`` when it
+    names a line, frame, marker or byte offset, else the message); ``reader_timeout`` / ``reader_crash``:
+    the C3D reader's child process was stopped or died (an InputError, but a gap in the checks before
+    it); ``hang``: the watchdog stopped the case.
+    """
     from pipeline.commands.ingest import ingest_file
     from pipeline.errors import InputError
 
@@ -311,8 +336,15 @@ def run_case(path: Path, out_dir: Path, config_path: Path) -> tuple[str, str | N
         msg = str(exc)
         if not msg.startswith(str(path)):
             return "bad_message", msg
-        positioned = exc.line is not None or exc.frame is not None or exc.marker is not None or "offset" in msg
+        if "did not finish within" in msg:
+            return "reader_timeout", msg
+        if " crashed (" in msg or "ended without a result" in msg:
+            return "reader_crash", msg
+        positioned = (exc.line is not None or exc.frame is not None or exc.marker is not None
+                      or "offset" in msg or " byte " in msg)
         return "input_error", "positioned" if positioned else msg
+    except CaseHang:
+        return "hang", "the ingest job did not finish (watchdog)"
     except Exception as exc:  # noqa: BLE001 - this is what the fuzzer looks for
         tb = traceback.extract_tb(exc.__traceback__)[-1]
         return "unhandled", f"{type(exc).__name__}: {exc} (at {Path(tb.filename).name}:{tb.lineno})"
@@ -322,26 +354,129 @@ def run_case(path: Path, out_dir: Path, config_path: Path) -> tuple[str, str | N
     return "passed", None
 
 
+class Tally:
+    """Outcome counts by seed file, by reader, by mutation kind and by reader x mutation kind."""
+
+    def __init__(self) -> None:
+        self.counts: Counter[str] = Counter()
+        self.per_seed: dict[str, Counter[str]] = defaultdict(Counter)
+        self.per_reader: dict[str, Counter[str]] = defaultdict(Counter)
+        self.per_mutation: dict[str, Counter[str]] = defaultdict(Counter)
+        self.reader_mutation: dict[str, Counter[str]] = defaultdict(Counter)
+        self.positioned: Counter[str] = Counter()  # per reader: InputErrors naming a position
+        self.unplaced: Counter[str] = Counter()
+        self.findings: list[dict[str, object]] = []
+
+    def add(self, name: str, ops: list[str], outcome: str, detail: str | None) -> None:
+        reader = reader_of(name)
+        self.counts[outcome] += 1
+        self.per_seed[name][outcome] += 1
+        self.per_reader[reader][outcome] += 1
+        for op in set(ops):
+            self.per_mutation[op][outcome] += 1
+            self.reader_mutation[reader][op] += 1
+        if outcome == "input_error":
+            if detail == "positioned":
+                self.positioned[reader] += 1
+            else:
+                self.unplaced[str(detail).split(": ", 1)[-1][:60]] += 1
+
+    def as_json(self) -> dict[str, object]:
+        def plain(d: dict[str, Counter[str]]) -> dict[str, dict[str, int]]:
+            return {k: dict(sorted(v.items())) for k, v in sorted(d.items())}
+        return {"counts": dict(self.counts), "per_seed": plain(self.per_seed), "per_reader": plain(self.per_reader),
+                "per_mutation": plain(self.per_mutation), "reader_mutation_cases": plain(self.reader_mutation),
+                "input_error_positioned_per_reader": dict(self.positioned),
+                "whole_file_errors": dict(self.unplaced.most_common(20)), "findings": self.findings}
+
+
 def _one(k: int, names: list[str], seeds: dict[str, bytes], rng: random.Random, tmp: Path, config_path: Path,
-         counts: Counter[str], per_seed: dict[str, Counter[str]], unplaced: Counter[str],
-         unhandled: list[dict[str, object]], seed: int) -> int:
-    """Run case ``k``: mutate a seed, ingest it, count the outcome. Returns 1."""
+         tally: Tally, seed: int, case_timeout_s: float) -> int:
+    """Run case ``k``: mutate a seed, ingest it under the watchdog, count the outcome. Returns 1."""
     name = names[k % len(names)]
     data, ops = mutate(name, seeds[name], rng.randrange)
     case = tmp / "case" / name
     case.parent.mkdir(exist_ok=True)
     case.write_bytes(data)
-    outcome, detail = run_case(case, tmp, config_path)
-    counts[outcome] += 1
-    per_seed[name][outcome] += 1
-    if outcome == "input_error" and detail != "positioned":
-        unplaced[str(detail).split(": ", 1)[-1][:60]] += 1
-    if outcome in ("unhandled", "bad_message"):
+    t0 = time.monotonic()
+    signal.setitimer(signal.ITIMER_REAL, case_timeout_s)
+    try:
+        outcome, detail = run_case(case, tmp, config_path)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+    tally.add(name, ops, outcome, detail)
+    if outcome in FINDINGS:
         keep = tmp.parent / f"walklib-fuzz-case-{seed}-{k}-{name}"
         keep.write_bytes(data)
-        unhandled.append({"case": k, "seed_file": name, "mutations": ops, "error": detail, "kept": str(keep)})
+        tally.findings.append({"case": k, "seed_file": name, "reader": reader_of(name), "mutations": ops,
+                               "outcome": outcome, "error": detail, "kept": str(keep),
+                               "wall_s": round(time.monotonic() - t0, 2)})
         print(f"case {k} ({name}, {'+'.join(ops)}): {outcome}: {detail} [kept {keep}]", flush=True)
     return 1
+
+
+def _alarm(signum: int, frame: object) -> None:
+    raise CaseHang
+
+
+def merge(files: list[Path]) -> dict[str, object]:
+    """One summary of several runs' JSON files (counts added; findings concatenated)."""
+    total: dict[str, object] = {"runs": [], "cases": 0, "wall_s": 0.0}
+    sums: dict[str, dict[str, Counter[str]]] = defaultdict(lambda: defaultdict(Counter))
+    counts: Counter[str] = Counter()
+    positioned: Counter[str] = Counter()
+    unplaced: Counter[str] = Counter()
+    findings: list[object] = []
+    for f in files:
+        d = json.loads(f.read_text())
+        total["runs"].append({"file": f.name, "seed": d.get("seed"), "cases": d["cases"], "asked": d.get("asked"),
+                              "wall_s": round(d.get("wall_s", 0.0), 1), "counts": d["counts"]})
+        total["cases"] += d["cases"]
+        total["wall_s"] += d.get("wall_s", 0.0)
+        counts.update(d["counts"])
+        for key in ("per_seed", "per_reader", "per_mutation", "reader_mutation_cases"):
+            for k, v in d.get(key, {}).items():
+                sums[key][k].update(v)
+        positioned.update(d.get("input_error_positioned_per_reader", {}))
+        unplaced.update(d.get("whole_file_errors", {}))
+        findings += d.get("findings", d.get("unhandled", []))
+    total["counts"] = dict(counts)
+    for key, v in sums.items():
+        total[key] = {k: dict(sorted(c.items())) for k, c in sorted(v.items())}
+    total["input_error_positioned_per_reader"] = dict(positioned)
+    total["whole_file_errors_most_common"] = dict(unplaced.most_common(12))
+    total["findings"] = findings
+    total["unhandled"] = sum(counts[o] for o in ("unhandled", "bad_message", "hang"))
+    total["wall_s"] = round(total["wall_s"], 1)
+    return total
+
+
+def _print_summary(d: dict[str, object], n_seeds: int | None = None) -> None:
+    counts = Counter(d["counts"])
+    n_err = counts["input_error"]
+    placed = sum(d.get("input_error_positioned_per_reader", {}).values())
+    print(f"\ncases tried: {d['cases']}" + (f" over {n_seeds} seed files" if n_seeds else "") + f" ({d['wall_s']:.0f} s)")
+    print(f"  raised InputError: {n_err} ({placed} naming a line/frame/marker/byte offset; "
+          "the rest are whole-file problems)")
+    print(f"  passed (output written): {counts['passed']}")
+    print(f"  C3D reader stopped by its timeout / crashed in its child: {counts['reader_timeout']} / "
+          f"{counts['reader_crash']}")
+    print(f"  InputError not naming the file: {counts['bad_message']}")
+    print(f"  unhandled exceptions: {counts['unhandled']}; hangs (watchdog): {counts['hang']}")
+    print("  by reader: " + "; ".join(f"{r} {sum(c.values())} ({', '.join(f'{k} {v}' for k, v in c.items())})"
+                                     for r, c in d["per_reader"].items()))
+    print("  by mutation kind (cases using it): " + ", ".join(f"{m} {sum(c.values())}"
+                                                          for m, c in d["per_mutation"].items()))
+
+
+def write_results_section(summary: dict[str, object], results: Path) -> None:
+    """Put ``summary`` (without the long per-seed tables) as the ``fuzz`` section of bench/results.json."""
+    data = json.loads(results.read_text()) if results.exists() else {}
+    sec = {k: v for k, v in summary.items() if k not in ("per_seed",)}
+    sec["source"] = "bench/out/fuzz.json (bench/fuzz_readers.py --merge)"
+    sec["load_average"] = list(os.getloadavg())
+    data["fuzz"] = sec
+    results.write_text(json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
 
 
 def main() -> int:
@@ -350,16 +485,36 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "fuzz_readers.json")
     ap.add_argument("--shared-data", type=Path, default=ROOT.parent / "shared" / "data")
+    ap.add_argument("--c3d-timeout-s", type=float, default=20.0,
+                    help="[ingest] c3d_read_timeout_s for the cases (the C3D reader's child process) [s]")
+    ap.add_argument("--case-timeout-s", type=float, default=300.0, help="watchdog per case [s]")
+    ap.add_argument("--max-memory-gb", type=float, default=4.0,
+                    help="address-space limit of the process (a runaway allocation is a MemoryError, not the OOM killer)")
+    ap.add_argument("--merge", nargs="+", type=Path, default=None,
+                    help="merge these runs' JSON files into --out and the 'fuzz' section of --results; run nothing")
+    ap.add_argument("--results", type=Path, default=ROOT / "bench" / "results.json")
     args = ap.parse_args()
+    if args.merge:
+        summary = merge(args.merge)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+        write_results_section(summary, args.results)
+        _print_summary(summary)
+        print(f"\nwrote {args.out} and the 'fuzz' section of {args.results}")
+        return 1 if summary["unhandled"] else 0
     import warnings
 
     warnings.simplefilter("ignore")
+    if args.max_memory_gb > 0:
+        import resource
+
+        lim = int(args.max_memory_gb * 2**30)
+        resource.setrlimit(resource.RLIMIT_AS, (lim, lim))
     # the fuzzer tests reading, not durability: skip the fsyncs of the atomic writes, and parse each
     # (unchanging) config / marker-set TOML once instead of on every case; the stage code is unchanged
     os.fsync = lambda fd: None  # type: ignore[assignment]
     import copy
     import functools
-    import signal
     import tomllib
 
     cached = functools.lru_cache(maxsize=64)(tomllib.loads)
@@ -369,41 +524,40 @@ def main() -> int:
     def _stop(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
     signal.signal(signal.SIGTERM, _stop)  # a stopped run still prints and writes what it tried
-    config_path = ROOT / "configs" / "pipeline.toml"
+    signal.signal(signal.SIGALRM, _alarm)
     rng = random.Random(args.seed)
     with tempfile.TemporaryDirectory(prefix="walklib-fuzz-") as td:
         tmp = Path(td)
+        # the pipeline config with the fuzzer's C3D timeout; marker sets stay those of configs/
+        src_cfg = ROOT / "configs" / "pipeline.toml"
+        text = src_cfg.read_text()
+        key = "c3d_read_timeout_s = "
+        i = text.index(key) + len(key)
+        j = text.index(" ", i)
+        (tmp / "configs").mkdir()
+        config_path = tmp / "configs" / "pipeline.toml"
+        config_path.write_text(text[:i] + f"{args.c3d_timeout_s:g}" + text[j:])
+        (tmp / "configs" / "markers").symlink_to(ROOT / "configs" / "markers")
         seeds = build_seeds(tmp / "seeds", args.shared_data)
         names = sorted(seeds)
-        counts: Counter[str] = Counter()
-        per_seed: dict[str, Counter[str]] = {n: Counter() for n in names}
-        unplaced: Counter[str] = Counter()
-        unhandled: list[dict[str, object]] = []
+        tally = Tally()
         t0 = time.monotonic()
         tried = 0
         try:
             for k in range(args.cases):
-                tried += _one(k, names, seeds, rng, tmp, config_path, counts, per_seed, unplaced, unhandled, args.seed)
+                tried += _one(k, names, seeds, rng, tmp, config_path, tally, args.seed, args.case_timeout_s)
                 if tried % 250 == 0:
-                    print(f"{tried} cases: {dict(counts)} ({time.monotonic() - t0:.0f} s)", flush=True)
+                    print(f"{tried} cases: {dict(tally.counts)} ({time.monotonic() - t0:.0f} s)", flush=True)
         except KeyboardInterrupt:
             print(f"stopped after {tried} cases", flush=True)
         wall = time.monotonic() - t0
-    n_err = counts["input_error"]
-    print(f"\ncases tried: {tried} (of {args.cases} asked) over {len(names)} seed files ({wall:.0f} s)")
-    print(f"  raised InputError: {n_err} ({n_err - sum(unplaced.values())} naming a line/frame/marker/offset; "
-          "the rest are whole-file problems)")
-    print(f"  passed (output written): {counts['passed']}")
-    print(f"  InputError not naming the file: {counts['bad_message']}")
-    print(f"  unhandled exceptions: {counts['unhandled']}")
-    print("  whole-file InputErrors, most common: " + "; ".join(f"{m} ({n})" for m, n in unplaced.most_common(6)))
+    out = {"cases": tried, "asked": args.cases, "seed": args.seed, "wall_s": wall, "seed_files": names,
+           "readers": {n: reader_of(n) for n in names}, "c3d_timeout_s": args.c3d_timeout_s, **tally.as_json()}
+    _print_summary({**out, "per_reader": out["per_reader"], "per_mutation": out["per_mutation"]}, len(names))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({
-        "cases": tried, "asked": args.cases, "seed": args.seed, "wall_s": wall, "counts": dict(counts),
-        "per_seed": {n: dict(c) for n, c in per_seed.items()}, "unhandled": unhandled,
-        "whole_file_errors": dict(unplaced.most_common(20)),
-    }, indent=2, sort_keys=True) + "\n")
-    return 1 if counts["unhandled"] or counts["bad_message"] else 0
+    args.out.write_text(json.dumps(out, indent=2, sort_keys=True) + "\n")
+    bad = sum(tally.counts[o] for o in ("unhandled", "bad_message", "hang"))
+    return 1 if bad else 0
 
 
 if __name__ == "__main__":

@@ -2,7 +2,8 @@
 
 Each case runs the whole ingest job on a mutated seed: it writes an output, or raises an InputError whose
 message starts with the file name. Anything else is a bug. The 10,000-case run is
-``.venv/bin/python bench/fuzz_readers.py --cases 10000``; here a few hundred cases, derandomised.
+``.venv/bin/python bench/fuzz_readers.py --cases 10000``; here 25 derandomised hypothesis examples per
+seed file (300 cases), plus targeted regressions of what the fuzzer found.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import fuzz_readers  # noqa: E402
 SEED_NAMES = ("wide.csv", "wide.csv.gz", "long.csv", "mhad.txt", "synth.trc", "real_markers_walk.trc",
               "real_dataWithBlanksForMissingMarkers.trc", "real_Gait.trc", "real_opencap_subject4_walking1.trc",
               "real_walking2.c3d", "real_PiG_Motion-FlatFoot-Full.c3d", "real_phasespace_sample.c3d")
-FUZZ = settings(max_examples=8, deadline=None, derandomize=True, database=None,
+FUZZ = settings(max_examples=25, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                        HealthCheck.data_too_large])
 
@@ -118,3 +119,23 @@ def test_one_wrong_late_time_stamp_is_refused_not_resampled(name: str, stamp: st
     with pytest.raises(InputError) as info:
         ingest_file(p, tmp_path / "o.parquet", config_path=config_path, marker_set=None)
     assert "time stamps span" in str(info.value) and str(info.value).startswith(str(p))
+
+
+@pytest.mark.parametrize(("name", "row", "cell", "value"), [
+    ("long.csv", 40, 2, "9" * 40), ("long.csv", 40, 2, "1e300"), ("long.csv", 40, 0, "1e300"),
+    ("wide.csv", 9, 0, "1e300"), ("mhad.txt", 8, -2, "1e300"), ("synth.trc", 12, 0, "1e300"),
+])
+def test_huge_led_id_or_frame_number_names_its_line(name: str, row: int, cell: int, value: str,
+                                                    seeds: dict[str, bytes], tmp_path: Path, config_path: Path) -> None:
+    """Regression (fuzzer, OverflowError in the long-layout reader): an LED id or frame number too large for
+    an int64 key is an InputError naming the line, in every layout."""
+    lines = seeds[name].decode().split("\n")
+    sep = "," if "," in lines[row] else "\t" if "\t" in lines[row] else " "
+    cells = lines[row].split(sep)
+    cells[cell] = value
+    lines[row] = sep.join(cells)
+    p = tmp_path / name
+    p.write_text("\n".join(lines))
+    with pytest.raises(InputError) as info:
+        ingest_file(p, tmp_path / "o.parquet", config_path=config_path, marker_set=None)
+    assert info.value.line is not None and str(info.value).startswith(str(p))

@@ -30,6 +30,7 @@ from pipeline.ingest import RawCapture
 
 _WIDE_COL = re.compile(r"^(\d+)_(x|y|z|cond)$", re.IGNORECASE)
 _TIME_NAMES = ("time_s", "time", "timestamp")
+MAX_INDEX = 2**31 - 1  # largest LED id / frame number read (they become int64 keys and array indices)
 
 
 def read_text(path: str | Path) -> str:
@@ -172,6 +173,9 @@ def _check_frames(path: Path, frames: np.ndarray, lines: np.ndarray, what: str =
     if np.any(frames != np.round(frames)):
         i = int(np.flatnonzero(frames != np.round(frames))[0])
         raise InputError(path, f"{what} number {float(frames[i])} is not an integer", line=int(lines[i]))
+    if np.any(np.abs(frames) > MAX_INDEX):  # they become int64 frame numbers: larger ones are damage
+        i = int(np.flatnonzero(np.abs(frames) > MAX_INDEX)[0])
+        raise InputError(path, f"{what} number {float(frames[i]):g} is beyond +-{MAX_INDEX}", line=int(lines[i]))
     d = np.diff(frames)
     if np.any(d <= 0):
         i = int(np.flatnonzero(d <= 0)[0]) + 1
@@ -231,6 +235,8 @@ def read_wide(path: Path, text: str) -> RawCapture:
         m = _WIDE_COL.match(c)
         if not m:
             raise InputError(path, f"column {c!r} is not <led>_x, <led>_y, <led>_z or <led>_cond", line=h + 1)
+        if int(m.group(1)) > MAX_INDEX:
+            raise InputError(path, f"column {c!r}: LED id above {MAX_INDEX}", line=h + 1)
         d = leds.setdefault(int(m.group(1)), {})
         axis = m.group(2).lower()
         if axis in d:
@@ -282,10 +288,12 @@ def read_long(path: Path, text: str) -> RawCapture:
     c = {name: j for j, name in enumerate(cols)}
     fr, ids = data[:, c["frame"]], data[:, c["id"]]
     for arr, what in ((fr, "frame"), (ids, "LED id")):
-        bad = ~np.isfinite(arr) | (arr != np.round(arr)) | (arr < 0)
+        # ids and frame numbers become int64 keys below: larger ones are damage, not data
+        bad = ~np.isfinite(arr) | (arr != np.round(arr)) | (arr < 0) | (arr > MAX_INDEX)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise InputError(path, f"{what} {float(arr[i])} is not a non-negative integer", line=int(body_lines[i]))
+            raise InputError(path, f"{what} {float(arr[i]):g} is not an integer in 0..{MAX_INDEX}",
+                             line=int(body_lines[i]))
     d = np.diff(fr)
     if np.any(d < 0):
         i = int(np.flatnonzero(d < 0)[0]) + 1
