@@ -153,13 +153,16 @@ def test_too_few_steps_are_not_trusted(synth_walk: dict[str, Any], tmp_path: Pat
     assert "warning: " in result.output and "not trusted" in result.output
 
 
-def test_turning_is_not_trusted(synth_walk: dict[str, Any]) -> None:
-    """A trial ingest flagged as turning withholds step length and speed."""
+def test_ingest_turning_flag_alone_does_not_withhold(synth_walk: dict[str, Any]) -> None:
+    """The steps decide, not ingest's flag: a straight walk flagged turning (a turn on the spot would do
+    that) is one straight stretch of the whole trial, trusted, and the command line says why."""
     df, meta = read_parquet(synth_walk["tracks"])
     cfg = load_section(DEFAULT_CONFIG, "kinematics", KinematicsConfig)
+    plain = compute_kinematics(df, meta, cfg, trial="t")
     res = compute_kinematics(df, {**meta, "turning": True, "turning_deg": 90.0}, cfg, trial="t")
-    assert res.summary["speed_mps"] is None and "turns" in res.summary["trust"]["speed_mps"]
-    assert res.summary["stride_time_s"] is not None
+    assert res.summary["straight"]["whole_trial"] and res.summary["straight"]["ingest_turning_deg"] == 90.0
+    assert res.summary["speed_mps"] == plain.summary["speed_mps"] and res.summary["trust"]["speed_mps"] is True
+    assert any("ingest found the walking direction spanning 90 deg" in w for w in res.warnings)
 
 
 def test_heel_missing_throughout_is_said(synth_walk: dict[str, Any]) -> None:
@@ -214,7 +217,7 @@ REAL = [
     "nimblephysics/opencap_subject4_walkingTI1.trc",
     "nimblephysics/opencap_subject4_walkingTO1.trc",
     "nimblephysics/opencap_subject4_walkingTS1.trc",
-    "nimblephysics/camargo_levelground_ccw_fast_01_01.trc",  # turns: must say so
+    "nimblephysics/camargo_levelground_ccw_fast_01_01.trc",  # turns: measured on its longest straight stretch
 ]
 # normal adult ranges while walking [deg], in the contract's signs, with a margin
 RANGES = {"hip_pitch": (-60, 30), "knee_pitch": (-15, 90), "ankle_pitch": (-45, 45), "hip_roll": (-30, 30),
@@ -269,9 +272,12 @@ def test_real_trials_are_consistent(shared_data: Path, tmp_path: Path, rel: str)
     i1 = ok[np.searchsorted(ok, np.searchsorted(t, t1), side="right") - 1]
     pelvis_speed = float(np.linalg.norm(centroid[i1] - centroid[i0]) / (t[i1] - t[i0]))
     assert s["speed_mps"] == pytest.approx(pelvis_speed, rel=0.05), (s["speed_mps"], pelvis_speed)
+    # over the straight stretch the parameters come from (the whole trial unless it turns: Camargo's pivot on
+    # the spot at 1.2-1.4 s has a gap-filled PSIS that tips the pelvis frame by 130 deg)
+    f0, f1 = s["straight"]["frames"]
     for angle, (lo, hi) in RANGES.items():
         for side in "lr":
-            v = np.degrees(res.frame[f"{angle}_{side}"].to_numpy())
+            v = np.degrees(res.frame[f"{angle}_{side}"].to_numpy()[f0:f1])
             v = v[np.isfinite(v)]
             assert lo <= np.percentile(v, 1) and np.percentile(v, 99) <= hi, (angle, side, v.min(), v.max())
     assert 1.3 < s["body"]["height_m"] < 2.2

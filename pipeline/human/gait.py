@@ -396,6 +396,8 @@ class Step:
     double_support_s: float
     duty_ratio: float
     steady: bool = True
+    heading_deg: float = float("nan")  # direction of the foot's own travel, stance to stance (world, 0 = +X)
+    travel_m: float = float("nan")  # horizontal distance the foot travelled, stance to stance [m]
 
     def as_dict(self) -> dict[str, object]:
         return dict(self.__dict__)
@@ -433,7 +435,8 @@ def walking_steps(
             swing = (t > lift) & (t < land)
             p0 = nan_median(sole[s][before], axis=0)
             p1 = nan_median(sole[s][after], axis=0)
-            length = float(np.dot((np.asarray(p1) - np.asarray(p0))[:2], head))
+            travel = (np.asarray(p1) - np.asarray(p0))[:2]
+            length = float(np.dot(travel, head))
             zs = sole[s][swing, 2]
             height = float(np.max(zs[np.isfinite(zs)]) - p0[2]) if np.isfinite(zs).any() else float("nan")
             nxt = [o for o in offs if o > lift]
@@ -450,6 +453,8 @@ def walking_steps(
                 stride_time_s=stride, speed_mps=length / stride if np.isfinite(stride) else float("nan"),
                 single_support_s=single, double_support_s=dbl,
                 duty_ratio=single / dbl if np.isfinite(dbl) and dbl > 0 else float("nan"),
+                heading_deg=float(np.degrees(np.arctan2(travel[1], travel[0]))),
+                travel_m=float(np.hypot(travel[0], travel[1])),
             ))
     return sorted(steps, key=lambda st: st.start_s)
 

@@ -155,6 +155,43 @@ def _human_arrays(df: pd.DataFrame, trial: str) -> dict[str, Any]:
     }
 
 
+@dataclass(frozen=True)
+class StraightStretch:
+    """The part of the person's walk the cycle is taken from (the kinematics JSON's ``straight``): its time
+    span [s] and heading [rad] in the kinematics world frame. A whole straight trial keeps the world +X
+    that ingest aligned its walking direction with (heading 0, nothing rotated)."""
+
+    whole_trial: bool
+    start_s: float
+    end_s: float
+    heading_rad: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"whole_trial": self.whole_trial, "start_s": self.start_s, "end_s": self.end_s,
+                "heading_deg": float(np.degrees(self.heading_rad))}
+
+
+def straight_stretch(info: dict[str, Any], t: np.ndarray, trial: str) -> StraightStretch:
+    """The straight stretch kinematics chose (``info["straight"]``); the whole trial when the JSON has none
+    (older kinematics, synth truth)."""
+    st = info.get("straight")
+    if not isinstance(st, dict) or st.get("whole_trial", True):
+        return StraightStretch(True, float(t[0]), float(t[-1]), 0.0)
+    try:
+        return StraightStretch(False, float(st["start_s"]), float(st["end_s"]), float(np.radians(st["heading_deg"])))
+    except (KeyError, TypeError, ValueError):
+        raise TrialUnusable(trial, "retarget", "kinematics JSON: straight stretch without start_s, end_s and "
+                                               "heading_deg") from None
+
+
+def _along_stretch(h: dict[str, Any], stretch: StraightStretch) -> dict[str, Any]:
+    """The person's soles and pelvis turned about the vertical by minus the stretch's heading, so that the
+    stretch walks along +X (what the rest of the stage takes as forward)."""
+    c, s = np.cos(stretch.heading_rad), np.sin(stretch.heading_rad)
+    rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # R_z(-heading)
+    return dict(h, soles={k: v @ rot.T for k, v in h["soles"].items()}, pelvis=h["pelvis"] @ rot.T)
+
+
 def _stride_times(swings: list[compose.HumanSwing]) -> np.ndarray:
     out = []
     for s in "lr":
@@ -270,11 +307,19 @@ def retarget(
     except ValueError as exc:
         raise TrialUnusable(trial, "retarget", f"kinematics JSON: {exc}") from None
     robot = robot_geometry(model)
-    swings_all = compose.human_swings(h["t"], h["soles"], h["contact"])
+    # the cycle comes from the straight stretch kinematics chose, turned onto +X: a trial that turns gives
+    # only the swings of that stretch (lift-off and landing inside it), never one across a turn
+    stretch = straight_stretch(info, h["t"], trial)
+    swings_all = compose.human_swings(h["t"], h["soles"], h["contact"]) if stretch.whole_trial else []
+    if not stretch.whole_trial:
+        h = _along_stretch(h, stretch)
+        swings_all = [w for w in compose.human_swings(h["t"], h["soles"], h["contact"])
+                      if w.lift_s >= stretch.start_s and w.land_s <= stretch.end_s]
+    where = "" if stretch.whole_trial else (f" in the straight stretch {stretch.start_s:.2f}-{stretch.end_s:.2f} s")
     steady = compose.steady_swings(swings_all, trim=cfg.trim_swings, n_cycles=cfg.n_steady_cycles)
     if len(steady) < 2 * cfg.min_steady_cycles:
         raise TrialUnusable(trial, "retarget", f"{len(steady) // 2} steady gait cycles (of {len(swings_all)} "
-                                                f"swings), needs {cfg.min_steady_cycles}")
+                                                f"swings{where}), needs {cfg.min_steady_cycles}")
     # a walk of about one step: the first swing has no measured double support before it (NaN), which
     # would make the whole plan's duration NaN
     untimed = [w for w in steady if not np.all(np.isfinite([w.lift_s, w.land_s, w.ds_before_s]))]
@@ -306,7 +351,12 @@ def retarget(
     first = steady[0]
     origin = np.array([first.other_end[0], 0.5 * (first.start[1] + first.other_end[1]), 0.0])
     origin[2] = 0.0
-    mid_y = float(np.nanmean(0.5 * (h["soles"]["l"][:, 1] + h["soles"]["r"][:, 1])))
+    mid_soles = 0.5 * (h["soles"]["l"][:, 1] + h["soles"]["r"][:, 1])
+    if not stretch.whole_trial:
+        # the lateral reference is the midline of the chosen cycles: a stretch may bend within its allowed
+        # deviation, and its mean over other frames (a standing end) would put a foot across the midline
+        mid_soles = mid_soles[(h["t"] >= first.lift_s) & (h["t"] <= steady[-1].land_s)]
+    mid_y = float(np.nanmean(mid_soles))
     origin[1] = mid_y
     half_w = robot.ankle_spacing_m / 2
     min_half = (model.foot_width_m + cfg.min_foot_gap_m) / 2
@@ -493,6 +543,7 @@ def retarget(
                 "segments_s": [list(s) for s in fits.segments], "fallback_reason": fallback_reason,
                 "summary": _fit_summary(fits.table)},
         "checks": report,
+        "straight": dict(stretch.as_dict(), n_swings=len(swings_all)),
         "control_rate_hz": cfg.control_rate_hz,
         "pelvis": {"orientation": "upright (identity)", "stand_z_m": stand_z},
     }
