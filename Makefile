@@ -71,11 +71,11 @@ follow: $(FOLLOWS)
 
 ## recordings: rerun recordings of every trial, sample and follow trial
 recordings: $(LIBRARY) $(FOLLOWS) | $(INSTALLED)
-	$(WALKLIB) record all -o reports/recordings
+	$(WALKLIB) record all --config $(CONFIG) -o reports/recordings
 
 ## reports: the HTML reports (reports/index.html)
 reports: $(LIBRARY) $(FOLLOWS) | $(INSTALLED)
-	$(WALKLIB) report -o reports
+	$(WALKLIB) report --config $(CONFIG) -o reports
 
 ## all: library, follow trials, recordings and reports
 all: build-library follow recordings reports
@@ -103,31 +103,37 @@ FORCE:
 
 # on a stage's failure: note the trial in processed/failed/ and fail the rule
 failed = { rm -f $@; mkdir -p processed/failed; echo "  $(notdir $@): $(1) failed" > processed/failed/$(basename $(notdir $@)).txt; exit 1; }
+# one stage on one file: a short progress line (stage, trial), the command itself only with `make V=1`
+stage = @echo "  $(1) $(call trial,$<)"; $(if $(V),set -x;) $(WALKLIB) $(1) $< --config $(CONFIG) -o $@ || $(call failed,$(1))
 
 # --- per-trial chain ----------------------------------------------------------------------------------
 define capture_rule
 processed/ingested/$(call trial,$(1)).parquet: $(1) $(STAMPS)/ingest.stamp | $(INSTALLED)
-	$(WALKLIB) ingest $$< --config $(CONFIG) -o $$@ || $$(call failed,ingest)
+	$$(call stage,ingest)
 endef
 $(foreach c,$(CAPTURES),$(eval $(call capture_rule,$(c))))
 
 processed/tracks/%.parquet: processed/ingested/%.parquet $(STAMPS)/clean.stamp | $(INSTALLED)
-	$(WALKLIB) clean $< --config $(CONFIG) -o $@ || $(call failed,clean)
+	$(call stage,clean)
 
 processed/kinematics/%.parquet: processed/tracks/%.parquet $(STAMPS)/kinematics.stamp | $(INSTALLED)
-	$(WALKLIB) kinematics $< --config $(CONFIG) -o $@ || $(call failed,kinematics)
+	$(call stage,kinematics)
 
 processed/samples/%.parquet: processed/kinematics/%.parquet $(STAMPS)/retarget.stamp | $(INSTALLED)
-	$(WALKLIB) retarget $< --config $(CONFIG) -o $@ || $(call failed,retarget)
+	$(call stage,retarget)
 
 processed/verified/%.json: processed/samples/%.parquet $(STAMPS)/verify.stamp | $(INSTALLED)
-	$(WALKLIB) verify $< --config $(CONFIG) -o $@ || $(call failed,verify)
+	$(call stage,verify)
 
 $(LIBRARY): $(wildcard processed/verified/*.json) $(STAMPS)/library.stamp | $(INSTALLED)
-	$(WALKLIB) library processed/verified --config $(CONFIG) -o processed/library
+	@echo "  library processed/verified -> processed/library"
+	@$(WALKLIB) library processed/verified --config $(CONFIG) -o processed/library
 
-reports/follow/%/summary.json: $(LIBRARY) $(STAMPS)/follow.stamp | $(INSTALLED)
-	$(WALKLIB) follow $(firstword $(wildcard raw/follow/$*.csv.gz raw/follow/$*.csv)) --library processed/library -o reports/follow/$*
+follow_capture = $(firstword $(wildcard raw/follow/$(1).csv.gz raw/follow/$(1).csv))
+.SECONDEXPANSION:
+reports/follow/%/summary.json: $$(call follow_capture,$$*) $(LIBRARY) $(STAMPS)/follow.stamp $(STAMPS)/verify.stamp $(STAMPS)/similarity.stamp $(STAMPS)/kinematics.stamp | $(INSTALLED)
+	@echo "  follow $*"
+	@$(WALKLIB) follow $< --library processed/library --config $(CONFIG) -o reports/follow/$*
 
 .PHONY: help setup build-library _build-library trials library test check follow recordings reports all bench lint clean FORCE
 .SECONDARY:

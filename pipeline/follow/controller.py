@@ -106,6 +106,7 @@ class Decision:
     switch: bool
     saturated: bool
     ranked: tuple[str, ...] = field(default=(), repr=False)
+    saturation: str = ""        # "high": the target was faster than every sample; "low": slower; "": inside
 
 
 def pd_target(person_step_length_m: float, person_speed_mps: float, error_m: float, error_rate_mps: float,
@@ -149,6 +150,7 @@ class FollowController:
         """The cycle's decision: PD target, best sample by S_ret (+ body tie-break), hysteresis."""
         v, step, period = pd_target(person_step_length_m, person_speed_mps, error_m, error_rate_mps, self.cfg)
         lo, hi = self.speed_range_mps
+        v_raw = v
         saturated = bool(v > hi or v < lo)
         if saturated:
             v_c = float(np.clip(v, lo, hi))
@@ -168,4 +170,5 @@ class FollowController:
             chosen = best if switch else current_id
         return Decision(time_s, float(person_step_length_m), float(person_speed_mps), float(error_m),
                         float(error_rate_mps), v, step, period, best, float(ranked["s_ret"].iloc[0]), current_id,
-                        float(s_prev), chosen, bool(switch), saturated, tuple(ranked["sample_id"].astype(str)))
+                        float(s_prev), chosen, bool(switch), saturated, tuple(ranked["sample_id"].astype(str)),
+                        "high" if v_raw > hi else "low" if v_raw < lo else "")

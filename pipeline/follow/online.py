@@ -46,6 +46,7 @@ class PersonStep:
     step_length_m: float
     stride_time_s: float
     speed_mps: float
+    first: bool = False    # the trial's first swing: from standing (feet side by side) it covers half a stride
 
 
 @dataclass
@@ -96,6 +97,7 @@ class OnlineGait:
         self.n_frames = 0
         self._over: list[float] = [float("nan"), float("nan")]   # pelvis x - mean heel / toe x, standing start
         self._mx = {s: [float("nan"), float("nan")] for s in SIDES}  # last seen heel, toe x per foot
+        self._first_lift_s: float | None = None   # the trial's first lift-off (either foot)
 
     # ---------------------------------------------------------------------------------------------
     def push(self, t: float, row: NDArray[np.float64]) -> list[PersonStep]:
@@ -210,6 +212,8 @@ class OnlineGait:
         f = self._feet[side]
         self.events.append((t_ev, side, "toe_off"))
         f.lifts.append(t_ev)
+        if self._first_lift_s is None:
+            self._first_lift_s = t_ev
         out = None
         if f.pending is not None:
             lift, land, _ = f.pending
@@ -217,7 +221,8 @@ class OnlineGait:
             length = f.last_stance_x - self._prev_stance_x.get(side, float("nan"))
             stride = t_ev - lift
             if np.isfinite(length) and stride > 0:
-                out = PersonStep(side, lift, land, t_ev, float(length), float(stride), float(length / stride))
+                out = PersonStep(side, lift, land, t_ev, float(length), float(stride), float(length / stride),
+                                 first=lift == self._first_lift_s)
                 self.steps.append(out)
             f.pending = None
         self._prev_stance_x[side] = f.last_stance_x
@@ -227,6 +232,15 @@ class OnlineGait:
     def last_step(self) -> PersonStep | None:
         """The latest completed gait cycle (None before the first)."""
         return self.steps[-1] if self.steps else None
+
+    @property
+    def last_full_step(self) -> PersonStep | None:
+        """The latest completed gait cycle that is not the trial's first swing (a start from standing covers
+        half a stride, so its length and speed are not the person's walking ones); None before one."""
+        for st in reversed(self.steps):
+            if not st.first:
+                return st
+        return None
 
     def closing_position(self, fraction: float, max_gap_m: float = 0.05) -> float | None:
         """The person's predicted standing position [m] once both feet are down side by side (the same shoe

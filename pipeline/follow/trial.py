@@ -440,7 +440,8 @@ def run_follow(
             # 2. plan more when the executed rows reach the plan's end
             if k >= len(q_plan) - 1:
                 if mode == "wait":
-                    step_p: PersonStep | None = online.last_step
+                    # the first swing from standing covers half a stride: the first decision waits for a full one
+                    step_p: PersonStep | None = online.last_full_step
                     if step_p is not None:
                         if not body_done:
                             body_done = True
@@ -617,6 +618,8 @@ def summarise(log: pd.DataFrame, decisions: list[Decision], transitions: list[sp
         "transitions_inside_limits": all(c.ok for c in transitions),
         "saturated": any(d.saturated for d in decisions),
         "saturated_decisions": sum(1 for d in decisions if d.saturated),
+        "saturated_high_decisions": sum(1 for d in decisions if d.saturation == "high"),
+        "saturated_low_decisions": sum(1 for d in decisions if d.saturation == "low"),
         "n_decisions": len(decisions),
         "library_speed_range_mps": list(ctrl.speed_range_mps),
         "set_distance_m": d_ref,
@@ -629,6 +632,7 @@ def summarise(log: pd.DataFrame, decisions: list[Decision], transitions: list[sp
                        "person_step_length_m": d.person_step_length_m, "error_mm": d.error_m * 1000,
                        "target_speed_mps": d.target_speed_mps, "target_step_length_m": d.target_step_length_m,
                        "target_period_s": d.target_period_s, "best": d.best_id, "s_ret": d.best_s_ret,
-                       "s_prev": d.s_prev, "chosen": d.chosen_id, "saturated": d.saturated} for d in decisions],
+                       "s_prev": d.s_prev, "chosen": d.chosen_id, "saturated": d.saturated,
+                       "saturation": d.saturation} for d in decisions],
         "events": [{"time_s": a, "event": b} for a, b in events],
     }

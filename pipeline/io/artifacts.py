@@ -19,13 +19,19 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from pipeline import __version__
 from pipeline.errors import InputError
+
+if TYPE_CHECKING:
+    import pandas as pd
+    import pyarrow as pa
+
+# pandas and pyarrow are imported where they are used: `walklib config stamp` (run by every make) and the
+# JSON helpers need neither, and importing them costs ~0.4 s per call.
 
 META_KEY = b"walklib"
 _TRIAL_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -194,6 +200,8 @@ def read_json(path: str | Path) -> Any:
 
 def table_from_frame(df: pd.DataFrame, meta: Mapping[str, Any]) -> pa.Table:
     """Arrow table of ``df`` (no index) whose schema metadata holds ``meta`` under ``walklib``."""
+    import pyarrow as pa
+
     table = pa.Table.from_pandas(df, preserve_index=False)
     return table.replace_schema_metadata({META_KEY: dumps(meta).encode()})
 
@@ -208,11 +216,16 @@ def write_parquet(
     """Write ``df`` as Parquet atomically, metadata ``meta`` in the schema (deterministic bytes)."""
     table = table_from_frame(df, meta)
     with atomic_path(target) as tmp:
+        import pyarrow.parquet as pq
+
         pq.write_table(table, tmp, compression="zstd", row_group_size=row_group_size)
 
 
 def read_parquet(path: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Read a walklib Parquet file: (frame, metadata dict). Unreadable files raise InputError."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     try:
         table = pq.read_table(path)
     except FileNotFoundError:
@@ -224,6 +237,9 @@ def read_parquet(path: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:
 
 def read_meta(path: str | Path) -> dict[str, Any]:
     """Only the walklib metadata of a Parquet file (cheap: reads the footer)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     try:
         schema = pq.read_schema(path)
     except FileNotFoundError:
