@@ -4,7 +4,8 @@ Seeds: short synthetic captures (``walklib synth`` at a low rate) written as Pha
 gzip), long CSV, MHAD text and TRC; and the real captures of ../shared/data (TRC files cut to their first
 rows, C3D files cut to their first frames with ezc3d, PhaseSpace's parameterless C3D sample as is). Each
 case applies 1-3 mutations (truncate, flip or overwrite bytes, insert bytes, delete/duplicate/swap lines,
-replace a cell with garbage/NaN/Inf/huge numbers/empty, change a header count, shuffle frames) and runs
+replace a cell with garbage/NaN/Inf/huge numbers/empty, change a header count, shuffle frames; for C3D
+also set a header word or a parameter-section byte to an edge value) and runs
 the whole ingest job (``pipeline.commands.ingest.ingest_file``: read, marker set, ingest, write) on it.
 
 Outcomes: ``passed`` (an output was written), ``input_error`` (an InputError whose message starts with the
@@ -12,10 +13,17 @@ file name), ``unhandled`` (anything else: a bug; the case is printed). Every ``m
 a ``choose(n) -> int in [0, n)`` callable, so hypothesis (tests/test_fuzz_readers.py) can draw and shrink
 the same mutations this script draws at random.
 
-Run: ``.venv/bin/python bench/fuzz_readers.py --cases 10000 [--seed 0] [--out FILE]`` (prints tried /
-InputError / passed / unhandled, with the share of InputErrors that name a position; writes
-bench/out/fuzz_readers.json). On a busy machine, split the cases over processes with different ``--seed``
-and ``--out`` (each seed draws different mutations).
+Outcomes also count ``reader_timeout`` / ``reader_crash`` (the C3D reader's child process was stopped
+after ``--c3d-timeout-s`` or died: an InputError, but a gap in the checks before ezc3d) and ``hang`` (the
+per-case watchdog, ``--case-timeout-s``); every finding's file is kept in the temp folder and printed. The
+process runs under an address-space limit (``--max-memory-gb``) so a runaway allocation is a MemoryError
+(unhandled), not the kernel's OOM killer.
+
+Run: ``nice .venv/bin/python bench/fuzz_readers.py --cases 10000 [--seed 0] [--out FILE]`` (prints tried /
+InputError / passed / findings, by reader and mutation kind; writes bench/out/fuzz_readers.json). On a
+busy machine split the cases over processes with different ``--seed`` and ``--out`` (each seed draws
+different mutations), then ``bench/fuzz_readers.py --merge bench/out/fuzz_readers_*.json --out
+bench/out/fuzz.json`` adds them up and writes the ``fuzz`` section of bench/results.json.
 """
 
 from __future__ import annotations
@@ -275,9 +283,33 @@ def _m_drop_header_field(d: bytes, c: Choose) -> bytes:
     return _join(ls)
 
 
+def _m_c3d_header_word(d: bytes, c: Choose) -> bytes:
+    """A 16-bit word of the C3D header's counts (parameter block, points, analog, first/last frame, scale,
+    data start, analog per frame, rate) set to an edge value."""
+    if len(d) < 24:
+        return d
+    i = 2 * c(12)
+    v = (0, 1, 2, 0x7FFF, 0x8000, 0xFFFF, c(65536))[c(7)]
+    return d[:i] + v.to_bytes(2, "little") + d[i + 2:]
+
+
+def _m_c3d_param_byte(d: bytes, c: Choose) -> bytes:
+    """A byte of the parameter section (name lengths, group ids, offsets, types, dimensions) set to an
+    edge value."""
+    if len(d) < 516:
+        return d
+    start = 512 * max(d[0] - 1, 1)
+    end = min(len(d), start + 512 * max(d[start + 2] if start + 2 < len(d) else 1, 1))
+    if end <= start:
+        return d
+    i = start + c(end - start)
+    return d[:i] + bytes([(0, 1, 7, 8, 0x7F, 0x80, 0xFF, c(256))[c(8)]]) + d[i + 1:]
+
+
 TEXT_MUTATIONS = (_m_truncate, _m_flip, _m_overwrite, _m_insert, _m_delete_line, _m_duplicate_line, _m_swap_lines,
                   _m_shuffle_frames, _m_cell, _m_cells_column, _m_header_count, _m_drop_header_field)
 BINARY_MUTATIONS = (_m_truncate, _m_flip, _m_overwrite, _m_insert)
+C3D_MUTATIONS = (*BINARY_MUTATIONS, _m_c3d_header_word, _m_c3d_param_byte)
 
 
 def mutate(name: str, data: bytes, choose: Choose) -> tuple[bytes, list[str]]:
@@ -288,7 +320,7 @@ def mutate(name: str, data: bytes, choose: Choose) -> tuple[bytes, list[str]]:
     if inner:
         data = gzip.decompress(data)
     binary = name.endswith(".c3d") or (gz and not inner)
-    ops = BINARY_MUTATIONS if binary else TEXT_MUTATIONS
+    ops = C3D_MUTATIONS if name.endswith(".c3d") else BINARY_MUTATIONS if binary else TEXT_MUTATIONS
     for _ in range(1 + choose(3)):
         op = ops[choose(len(ops))]
         data = op(data, choose)

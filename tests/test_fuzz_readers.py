@@ -139,3 +139,41 @@ def test_huge_led_id_or_frame_number_names_its_line(name: str, row: int, cell: i
     with pytest.raises(InputError) as info:
         ingest_file(p, tmp_path / "o.parquet", config_path=config_path, marker_set=None)
     assert info.value.line is not None and str(info.value).startswith(str(p))
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate", "crc"])
+def test_damaged_gzip_names_the_compressed_byte_offset(damage: str, seeds: dict[str, bytes], tmp_path: Path,
+                                                       config_path: Path) -> None:
+    """A gzip capture damaged in its deflate data, cut short, or with a wrong CRC names the compressed byte
+    offset where decompression fails, never before the damage (the fuzzer's most common error without a
+    position)."""
+    data = bytearray(seeds["wide.csv.gz"])
+    at = {"flip": len(data) // 2, "truncate": len(data) - 40, "crc": len(data) - 6}[damage]
+    if damage == "truncate":
+        data = data[:at]
+    else:
+        data[at] ^= 0xFF
+    p = tmp_path / "wide.csv.gz"
+    p.write_bytes(bytes(data))
+    with pytest.raises(InputError) as info:
+        ingest_file(p, tmp_path / "o.parquet", config_path=config_path, marker_set=None)
+    msg = str(info.value)
+    assert "damaged gzip data: decompression fails at compressed byte offset" in msg
+    offset = int(msg.split("byte offset ")[1].split()[0])
+    assert at - 64 <= offset <= len(data)
+
+
+@pytest.mark.parametrize("name", ["wide.csv", "long.csv", "mhad.txt"])
+def test_quote_in_a_cell_names_its_line(name: str, seeds: dict[str, bytes], tmp_path: Path, config_path: Path) -> None:
+    """Regression (fuzzer): a stray double quote made pandas read the rest of the file as one string
+    ("EOF inside string", no line); quotes are not special in a numeric capture: the cell's line is named."""
+    lines = seeds[name].decode().split("\n")
+    sep = "," if "," in lines[10] else " "
+    cells = lines[10].split(sep)
+    cells[3] = '"' + cells[3]
+    lines[10] = sep.join(cells)
+    p = tmp_path / name
+    p.write_text("\n".join(lines))
+    with pytest.raises(InputError) as info:
+        ingest_file(p, tmp_path / "o.parquet", config_path=config_path, marker_set=None)
+    assert info.value.line == 11, str(info.value)

@@ -84,9 +84,11 @@ def check_c3d_structure(path: str | Path, data: bytes) -> C3DLayout:
     size = len(data)
     if size == 0:
         raise InputError(path, "file is empty")
-    if size < BLOCK_BYTES or data[1] != 0x50:
-        raise InputError(path, "not a C3D file (byte 2 of the header is not 0x50, or the file is "
-                         f"shorter than its {BLOCK_BYTES}-byte header)")
+    if size < BLOCK_BYTES:
+        raise InputError(path, f"not a C3D file: {size} bytes, shorter than the {BLOCK_BYTES}-byte header "
+                         f"(it ends at byte offset {size})")
+    if data[1] != 0x50:
+        raise InputError(path, f"not a C3D file: header byte offset 1 is 0x{data[1]:02x}, not 0x50")
     param_block = data[0]
     if param_block < 2:
         raise InputError(path, f"header byte offset 0: parameter section pointer {param_block} "

@@ -16,6 +16,7 @@ gives the nominal rate. Files may be gzip-compressed (``.gz``).
 
 from __future__ import annotations
 
+import csv
 import gzip
 import io
 import re
@@ -50,7 +51,9 @@ def read_text(path: str | Path) -> str:
         try:
             raw = gzip.decompress(raw)
         except (OSError, EOFError, zlib.error) as exc:
-            raise InputError(p, f"damaged gzip data: {exc}") from None
+            # deflate may decode damaged bytes as other data: the offset is where it fails, at or after the damage
+            raise InputError(p, f"damaged gzip data: decompression fails at compressed byte offset "
+                             f"{_gzip_failure_offset(raw)} (of {len(raw)}): {exc}") from None
     elif p.name.lower().endswith(".gz"):
         raise InputError(p, "named .gz but is not gzip-compressed")
     if not raw.strip():
@@ -64,8 +67,29 @@ def read_text(path: str | Path) -> str:
         raise InputError(p, f"binary content (not UTF-8 text at offset {exc.start}): not a text capture") from None
 
 
+def _gzip_failure_offset(raw: bytes, step: int = 64) -> int:
+    """Compressed byte offset (to ``step`` bytes) where gzip decompression of ``raw`` fails or stops short."""
+    pos = 0
+    d = zlib.decompressobj(16 + zlib.MAX_WBITS)  # gzip wrapper: header, deflate, CRC32 + size trailer
+    try:
+        while pos < len(raw):
+            chunk = raw[pos: pos + step]
+            d.decompress(chunk)
+            if d.eof:  # end of a member: the rest is another member (or trailing garbage)
+                pos += len(chunk) - len(d.unused_data)
+                if not raw[pos:].startswith(b"\x1f\x8b"):
+                    return pos
+                d = zlib.decompressobj(16 + zlib.MAX_WBITS)
+                continue
+            pos += len(chunk)
+    except zlib.error:
+        return pos
+    return len(raw)  # ended before the end of the stream: truncated
+
+
 def _header(lines: list[str]) -> tuple[int, dict[str, str]]:
-    """Index of the first non-comment, non-blank line and the ``key = value`` pairs of the comments."""
+    """Index of the first non-comment, non-blank line and the ``key = value`` pairs of the comments
+    (each key's 1-based line number under ``<key>@line``)."""
     meta: dict[str, str] = {}
     for i, line in enumerate(lines):
         s = line.strip()
@@ -75,6 +99,7 @@ def _header(lines: list[str]) -> tuple[int, dict[str, str]]:
             m = re.match(r"#\s*([A-Za-z_][\w]*)\s*[=:]\s*(\S+)", s)
             if m:
                 meta[m.group(1).lower()] = m.group(2)
+                meta[f"{m.group(1).lower()}@line"] = str(i + 1)
             continue
         return i, meta
     return len(lines), meta
@@ -111,12 +136,13 @@ def _is_number(s: str) -> bool:
 def _nominal_rate(path: Path, meta: dict[str, str]) -> float | None:
     if "rate_hz" not in meta:
         return None
+    line = int(meta["rate_hz@line"]) if "rate_hz@line" in meta else None
     try:
         rate = float(meta["rate_hz"])
     except ValueError:
-        raise InputError(path, f"comment rate_hz = {meta['rate_hz']!r} is not a number") from None
+        raise InputError(path, f"comment rate_hz = {meta['rate_hz']!r} is not a number", line=line) from None
     if not np.isfinite(rate) or rate <= 0:
-        raise InputError(path, f"comment rate_hz = {meta['rate_hz']!r} must be a positive number")
+        raise InputError(path, f"comment rate_hz = {meta['rate_hz']!r} must be a positive number", line=line)
     return rate
 
 
@@ -128,7 +154,7 @@ def _parse_table(path: Path, lines: list[str], start: int, names: list[str], sep
     """
     body = [(k, ln) for k, ln in enumerate(lines[start:], start=start + 1) if ln.strip()]
     if not body:
-        raise InputError(path, "no data rows (header only)")
+        raise InputError(path, "no data rows (header only)", line=start or None)
     n = len(names)
     for lineno, ln in body:
         nf = len(ln.split(sep)) if sep is not None else len(ln.split())
@@ -140,17 +166,18 @@ def _parse_table(path: Path, lines: list[str], start: int, names: list[str], sep
     # it fails are the cells parsed as strings to name the offending line and column
     try:
         kw = {"sep": r"\s+"} if sep is None else {"sep": sep, "skipinitialspace": True}
-        fast = pd.read_csv(io.StringIO(text), header=None, names=names, dtype=float, engine="c", **kw)
+        fast = pd.read_csv(io.StringIO(text), header=None, names=names, dtype=float, engine="c",
+                           quoting=csv.QUOTE_NONE, **kw)
         return fast.to_numpy(dtype=float)
     except (ValueError, pd.errors.ParserError):
         pass
     try:
         if sep is None:
             df = pd.read_csv(io.StringIO(text), sep=r"\s+", header=None, names=names, dtype=str,
-                             engine="c", keep_default_na=False)
-        else:
+                             engine="c", keep_default_na=False, quoting=csv.QUOTE_NONE)
+        else:  # (no quoting: a quote in a numeric capture is a bad cell, not the start of a string)
             df = pd.read_csv(io.StringIO(text), sep=sep, header=None, names=names, dtype=str,
-                             engine="c", keep_default_na=False, skipinitialspace=True)
+                             engine="c", keep_default_na=False, skipinitialspace=True, quoting=csv.QUOTE_NONE)
     except (pd.errors.ParserError, ValueError) as exc:
         raise InputError(path, f"cannot parse the rows: {exc}") from None
     out = np.empty((len(df), n), dtype=float)

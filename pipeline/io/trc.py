@@ -50,7 +50,8 @@ def read_trc(path: str | Path) -> RawCapture:
     if not lines[0].startswith("PathFileType"):
         raise InputError(p, f"not a TRC file: line 1 should start with 'PathFileType', found {lines[0][:40]!r}", line=1)
     if len(lines) < 5:
-        raise InputError(p, "TRC header is incomplete (needs 5 lines: PathFileType, keys, values, names, X1 Y1 Z1)")
+        raise InputError(p, "TRC header is incomplete (needs 5 lines: PathFileType, keys, values, names, "
+                         f"X1 Y1 Z1; the file ends after line {len(lines)})", line=len(lines) + 1)
     keys = lines[1].split()
     values = lines[2].split()
     warn: list[str] = []
@@ -91,7 +92,7 @@ def read_trc(path: str | Path) -> RawCapture:
         rows.append(f[:n_fields])
         line_nos.append(k + 1)
     if not rows:
-        raise InputError(p, "no data rows (header only)")
+        raise InputError(p, "no data rows (header only)", line=len(lines))
     data = _cells_to_float(p, rows, line_nos, cols)
     ln_arr = np.asarray(line_nos)
     frames = data[:, 0]
