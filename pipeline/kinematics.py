@@ -160,10 +160,10 @@ def prune_cluster_markers(segments: Mapping[str, list[str]], markers: Mapping[st
             m = max(gains, key=lambda k: (gains[k], k))
             if 100.0 * gains[m] < min_gain_pct:
                 break
-            del seen[m]
+            unseen = 100.0 * (1.0 - float(np.mean(seen.pop(m))))
             names.remove(m)
-            notes.append(f"{m} left out of the {seg} fit: unseen in {100 * (1 - float(np.mean(np.isfinite(markers[m]).all(axis=1)))):.0f} % "
-                         f"of the frames, it blanked the segment in {100 * gains[m]:.0f} % of them")
+            notes.append(f"{m} left out of the {seg} fit: unseen in {unseen:.0f} % of the frames, it blanked the "
+                         f"segment in {100 * gains[m]:.0f} % of them")
     return out, notes
 
 
@@ -383,7 +383,8 @@ def straight_stretch(t: Array, events: Sequence[Event], soles: Mapping[str, Arra
     long_runs = [r for r in runs if r[1] - r[0] >= cfg.straight_min_steps]
     if not long_runs:
         best = max(runs, key=lambda r: _run_score(steps_all, r))
-        raise TrialUnusable(trial, "kinematics", f"the trial turns (its steps head over {np.ptp(np.unwrap(np.radians(own[np.isfinite(own)]))) * 180 / np.pi:.0f} deg) and "
+        span = float(np.degrees(np.ptp(np.unwrap(np.radians(own[np.isfinite(own)]))))) if np.isfinite(own).any() else 0.0
+        raise TrialUnusable(trial, "kinematics", f"the trial turns (its steps head over {span:.0f} deg) and "
                                                   f"has no straight stretch of {cfg.straight_min_steps} steps within "
                                                   f"{cfg.straight_max_deviation_deg:g} deg of its own heading: the "
                                                   f"longest has {best[1] - best[0]} ({steps_all[best[0]].start_s:.2f}-"

@@ -70,6 +70,12 @@ class RetargetConfig:
     trim_swings: int = param(1, min=0, max=10, doc="swings dropped at each end of the person's walk")
     n_steady_cycles: int = param(2, min=0, max=100, doc="steady gait cycles used (0 = all)")
     min_steady_cycles: int = param(1, min=1, max=100, doc="fewer steady cycles make the trial unusable")
+    first_double_support: str = param(
+        "cycle_end", choices=("measured", "cycle_end"),
+        doc="the first steady swing's double support when the record began during it (a walk through the "
+            "capture volume): measured (else unusable), or cycle_end: the double support that closes the same "
+            "gait cycle, from the last steady landing to that foot's next lift-off, when the record has it and "
+            "the trial does not start standing")
     n_accel_steps: int = param(2, min=0, max=10, doc="accelerating steps before the steady cycles")
     n_decel_steps: int = param(2, min=0, max=10, doc="decelerating steps after them (then a closing step)")
     hold_s: float = param(1.0, unit="s", min=0.0, max=10.0, doc="standing still at each end")
@@ -190,6 +196,37 @@ def _along_stretch(h: dict[str, Any], stretch: StraightStretch) -> dict[str, Any
     c, s = np.cos(stretch.heading_rad), np.sin(stretch.heading_rad)
     rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # R_z(-heading)
     return dict(h, soles={k: v @ rot.T for k, v in h["soles"].items()}, pelvis=h["pelvis"] @ rot.T)
+
+
+def close_first_cycle(steady: list[compose.HumanSwing], t: np.ndarray, contact: dict[str, np.ndarray], *,
+                      end_s: float, standing_start_s: float) -> tuple[list[compose.HumanSwing], float | None]:
+    """The steady swings with the first one's unmeasured double support taken from the end of the cycle.
+
+    A capture that begins mid-walk (OpenCap's single strides) has no landing of the other foot before its
+    first lift-off, so that swing's double support before it is not in the record. The gait cycle from that
+    lift-off to the same foot's next one is, though: its two swings and the double support between them,
+    and the double support after the last steady landing, up to that next lift-off, which is the same phase
+    of the next cycle. With both feet down throughout it, and the trial not starting from standing (then
+    the first swing is a start, not a steady step), it is the first swing's double support: the robot's
+    steady cycle is the person's measured cycle, begun at a different phase. Returns the swings and the
+    double support used [s] (None: nothing to close, or not closable).
+    """
+    if not steady or np.isfinite(steady[0].ds_before_s) or standing_start_s > 0:
+        return steady, None
+    if any(not np.isfinite(w.ds_before_s) for w in steady[1:]) or steady[-1].side == steady[0].side:
+        return steady, None
+    b = int(np.searchsorted(t, steady[-1].land_s))
+    c_first = np.asarray(contact[steady[0].side], dtype=bool)
+    c_last = np.asarray(contact[steady[-1].side], dtype=bool)
+    lifts = np.flatnonzero(np.diff(c_first.astype(int)) == -1) + 1
+    nxt = lifts[lifts > b]
+    if nxt.size == 0 or t[nxt[0]] > end_s:
+        return steady, None
+    i = int(nxt[0])
+    if not (c_first[b:i].all() and c_last[b:i].all()):
+        return steady, None
+    ds = float(t[i] - t[b])
+    return [dataclasses.replace(steady[0], ds_before_s=ds), *steady[1:]], ds
 
 
 def _stride_times(swings: list[compose.HumanSwing]) -> np.ndarray:
@@ -320,6 +357,13 @@ def retarget(
     if len(steady) < 2 * cfg.min_steady_cycles:
         raise TrialUnusable(trial, "retarget", f"{len(steady) // 2} steady gait cycles (of {len(swings_all)} "
                                                 f"swings{where}), needs {cfg.min_steady_cycles}")
+    if cfg.first_double_support == "cycle_end":
+        steady, closed_ds = close_first_cycle(
+            steady, h["t"], h["contact"], end_s=stretch.end_s,
+            standing_start_s=float((info.get("methods") or {}).get("standing_start_s") or 0.0))
+        if closed_ds is not None:
+            warnings.append(f"{trial}: the record begins mid-walk: the first steady swing's double support "
+                            f"({closed_ds:.3f} s) is the one that closes the same gait cycle")
     # a walk of about one step: the first swing has no measured double support before it (NaN), which
     # would make the whole plan's duration NaN
     untimed = [w for w in steady if not np.all(np.isfinite([w.lift_s, w.land_s, w.ds_before_s]))]
