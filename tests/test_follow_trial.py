@@ -73,7 +73,14 @@ def test_short_follow_trial_writes_outputs(tmp_path: Path, small_library: tuple[
     assert not s["fell"]
     assert s["n_decisions"] >= 1 and any("first cycle measured" in e["event"] for e in s["events"])
     log = pd.read_parquet(out / "log.parquet")
-    assert list(log.columns) == ["time_s", "person_x_m", "robot_x_m", "error_mm", "sample_id", "event"]
+    assert list(log.columns[:6]) == ["time_s", "person_x_m", "robot_x_m", "error_mm", "sample_id", "event"]
+    # the robot's pose for the recordings: base y/z and every joint's measured angle
+    from pipeline.robot.model import load_robot
+
+    joints = list(load_robot("gorobot2").joint_names)
+    assert list(log.columns[6:]) == ["robot_y_m", "robot_z_m", *joints]
+    assert log[joints].notna().all().all() and (log[joints].abs().max(axis=None) < 3.2)
+    assert log["robot_z_m"].between(0.2, 1.0).all()
     assert log["time_s"].is_monotonic_increasing and (out / "error.png").stat().st_size > 1000
     # the robot's position is the simulated base: it moves once walking starts
     assert log["robot_x_m"].iloc[-1] > log["robot_x_m"].iloc[0] + 0.05

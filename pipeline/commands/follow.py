@@ -8,7 +8,8 @@ sees it one frame at a time), the library (resolved once), simulates the follow 
   stopped and the robot stood), ``rms_following_error_mm``, ``settling_time_s``, ``switches``, ``fell``,
   ``largest_transition_jump_deg``, ``saturated`` and more (README, follow section), the paper's figures
   beside ours, and provenance;
-- ``log.parquet``: ``time_s, person_x_m, robot_x_m, error_mm, sample_id, event``;
+- ``log.parquet``: ``time_s, person_x_m, robot_x_m, error_mm, sample_id, event``, then ``robot_y_m, robot_z_m``
+  (base link) and the measured joint angles [rad] under the URDF joint names (recordings animate the robot);
 - ``error.png``: the following error against time (the paper's Figs. 15 and 16).
 """
 

@@ -40,6 +40,9 @@ from pipeline.robot.model import SIDES, RobotModel
 from pipeline.similarity import SimilarityConfig
 
 Array = np.ndarray
+# log.parquet's first columns; then robot_y_m, robot_z_m (base link frame) and the measured joint angles [rad]
+# named as the URDF's joints, so a recording can animate the robot (pipeline.record.log_follow)
+LOG_COLUMNS = ("time_s", "person_x_m", "robot_x_m", "error_mm", "sample_id", "event")
 
 
 @dataclass
@@ -263,6 +266,7 @@ def run_follow(
     n_steps = int(limit_s / dt)
     log_every = max(1, round(1.0 / (cfg.log_rate_hz * dt)))
     log_rows: list[tuple[float, float, float, float, str, str]] = []
+    log_pose: list[Array] = []   # per log row: base link y, z [m] and the measured joint angles [rad]
     pending_events: list[str] = []
 
     mode = "wait"   # wait -> lead -> walk (<-> paused) -> final
@@ -572,6 +576,7 @@ def run_follow(
                 err = error_now(t) if mode in ("walk", "paused", "final") else float("nan")
                 log_rows.append((t, online.position_m, robot_x, err * 1000.0,
                                  current.sample_id if current is not None else "", "; ".join(pending_events)))
+                log_pose.append(np.concatenate([pos[1:3], sim.joints()[0]]))
                 pending_events.clear()
                 if fell_reason is not None:
                     events.append((t, f"fell: {fell_reason}"))
@@ -581,7 +586,10 @@ def run_follow(
     finally:
         sim.close()
 
-    log = pd.DataFrame(log_rows, columns=["time_s", "person_x_m", "robot_x_m", "error_mm", "sample_id", "event"])
+    log = pd.DataFrame(log_rows, columns=list(LOG_COLUMNS))
+    pose_cols = ["robot_y_m", "robot_z_m", *robot.joint_names]
+    pose = np.vstack(log_pose) if log_pose else np.zeros((0, len(pose_cols)))
+    log = pd.concat([log, pd.DataFrame(pose, columns=pose_cols)], axis=1)
     summary = summarise(log, decisions, transitions, events, cfg=cfg, follow_start=follow_start,
                         stop_time=stop_time, final_end=final_end, fell_reason=fell_reason, d_ref=d_ref,
                         n_rejected=n_rejected, ctrl=ctrl)
