@@ -525,9 +525,12 @@ def main() -> int:
     ap.add_argument("--merge", nargs="+", type=Path, default=None,
                     help="merge these runs' JSON files into --out and the 'fuzz' section of --results; run nothing")
     ap.add_argument("--results", type=Path, default=ROOT / "bench" / "results.json")
+    ap.add_argument("--note", action="append", default=[], help="with --merge: a line kept in the summary "
+                    "(e.g. how a finding was fixed); repeatable")
     args = ap.parse_args()
     if args.merge:
         summary = merge(args.merge)
+        summary["notes"] = args.note
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
         write_results_section(summary, args.results)

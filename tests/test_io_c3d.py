@@ -177,6 +177,7 @@ DAMAGE = {
     "data inside parameters": (lambda d: _set(d, 16, b"\x02\x00"), "inside the parameter section"),
     "analog channels 0": (lambda d: _set(_set(d, 4, b"\x04\x00"), 18, b"\x00\x00"), "0 per channel"),
     "last before first": (lambda d: _set(d, 6, b"\x09\x00"), "is before first frame"),
+    "scale factor NaN": (lambda d: _set(d, 12, b"\x00\x00\xc0\x7f"), "scale factor nan"),
 }
 
 
@@ -200,3 +201,14 @@ def test_in_process_reading_gives_the_same_capture(shared_data: Path) -> None:
     a, b = read_c3d(f), read_c3d(f, timeout_s=0)
     assert a.labels == b.labels and a.nominal_rate_hz == b.nominal_rate_hz
     np.testing.assert_array_equal(a.positions, b.positions)
+
+
+@pytest.mark.parametrize("rate", [b"\x00\x00\x00\x00", b"\x00\x00\xc0\x7f", b"\x00\x00\x80\xbf"])
+def test_parameterless_file_needs_a_header_rate(shared_data: Path, tmp_path: Path, rate: bytes) -> None:
+    """Regression (fuzzer): PhaseSpace's parameterless C3D with a header frame rate of 0, NaN or -1 made the
+    c3d package divide by zero or assert; now an InputError naming the header bytes."""
+    data = (shared_data / "btkdata" / "phasespace_sample.c3d").read_bytes()
+    p = tmp_path / "norate.c3d"
+    p.write_bytes(_set(data, 20, rate))
+    with pytest.raises(InputError, match="header byte offset 20: frame rate"):
+        read_c3d(p)

@@ -111,6 +111,13 @@ def check_c3d_structure(path: str | Path, data: bytes) -> C3DLayout:
     # bit is in the float's last byte on Intel, its first on MIPS, byte 2 of the word-swapped DEC float
     sign_byte = data[13] if processor == 85 else data[12] if e == ">" else data[15]
     float_frames = bool(sign_byte & 0x80)
+    scale = _header_float(data, 12, processor)
+    if not math.isfinite(scale):
+        raise InputError(path, f"header byte offset 12: scale factor {scale} is not a finite number")
+    rate_hz = _header_float(data, 20, processor)
+    if not n_blocks and not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise InputError(path, f"header byte offset 20: frame rate {rate_hz:g} Hz is not a positive number "
+                         "(and there is no parameter section to give POINT:RATE)")
     (data_start,) = struct.unpack(e + "H", data[16:18])
     (analog_per_frame,) = struct.unpack(e + "H", data[18:20])
     if n_analog and not analog_per_frame:
@@ -140,6 +147,14 @@ def check_c3d_structure(path: str | Path, data: bytes) -> C3DLayout:
                              f"byte {d0}: {d0 + n_frames * frame_bytes} bytes): truncated", frame=whole + 1)
     return C3DLayout(param_block=param_block, n_param_blocks=n_blocks, n_points=n_points, n_analog=n_analog,
                      first_frame=first, n_frames=n_frames, data_start_block=data_start, frame_bytes=frame_bytes)
+
+
+def _header_float(data: bytes, offset: int, processor: int) -> float:
+    """The 32-bit float at ``offset`` in the file's float format (DEC: word-swapped, exponent bias 2 more)."""
+    raw = data[offset: offset + 4]
+    if processor == 85:
+        return struct.unpack("<f", raw[2:4] + raw[0:2])[0] / 4.0
+    return struct.unpack(PROCESSORS.get(processor, "<") + "f", raw)[0]
 
 
 def _check_parameters(path: str | Path, data: bytes, p0: int, end: int, e: str) -> None:
@@ -337,7 +352,8 @@ def read_c3d(path: str | Path, *, timeout_s: float | None = None) -> RawCapture:
     del data
     if layout.n_param_blocks == 0:
         if layout.n_points == 0:
-            raise InputError(p, "the C3D file holds no 3-D point data (no parameters, 0 points in the header)")
+            raise InputError(p, "header byte offset 2: 0 points and no parameter section: the C3D file holds "
+                             "no 3-D point data")
         return _read_without_parameters(p, reason="no parameter section", timeout_s=timeout_s)
     try:
         c = run_isolated(_ezc3d_extract, (str(p),), timeout_s=timeout_s, path=p, what="ezc3d")
