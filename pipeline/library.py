@@ -731,7 +731,8 @@ def check_sources(path: str | Path, sources: str | Path | None = None, *, requir
             artifacts.check_trial_id(sid)
             artifacts.check_trial_id(trial)
         except InputError:
-            out.problems.append(f"sample {sid!r}: id or source trial {trial!r} is not a plain name: sources not checked")
+            out.problems.append(f"sample {sid!r}: id or source trial {trial!r} is not a plain name: "
+                                "sources not checked")
             continue
         wanted = {"samples": (f"{sid}.parquet", row["sample_sha256"]),
                   "verified": (f"{sid}.json", (inputs.get(sid) or {}).get("verified_sha256")),

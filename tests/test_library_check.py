@@ -112,7 +112,8 @@ def test_source_sample_edited_after_the_build(processed: Path) -> None:
     assert library.check_library(processed / "library") == []
     code, errors, _ = _cli_check(str(processed / "library"))
     assert code == 1 and len(errors) == 1
-    assert errors[0].startswith("error: sample b_walk: sample samples/b_walk.parquet changed since the library was built")
+    assert errors[0].startswith("error: sample b_walk: sample samples/b_walk.parquet changed since the library "
+                                "was built")
 
 
 def test_deleted_and_edited_sources(processed: Path) -> None:
