@@ -1,17 +1,27 @@
-"""Retrieval latency: ``pipeline.library.query`` (S_ret ranking, body tie-break, top k) against generated
-index tables of 10^2..10^6 rows, beside a straightforward pandas implementation of the same ranking.
+"""Retrieval latency: ``pipeline.retrieval.RetrievalIndex.query`` (exact bounded S_ret top k with the paper's
+body tie-break) against generated index tables of 10^2..10^6 rows, beside the pre-issue-8 whole-table ranking
+and a straightforward pandas implementation, all in the same run.
 
     .venv/bin/python bench/bench_retrieval.py [--sizes 100 1000 10000 100000 1000000] [--top 10]
 
-Figures per size: median and p99 latency [us] of query(), of its numpy core (s_ret + rank_with_ties on
-columns already extracted) and of the pandas baseline; ratio = pandas / query. Target: query under
-100 us at 10^5 rows (issue 8). Prints a table and writes bench/out/retrieval.json.
+Per size, median and p99 latency [us] of
+  query    RetrievalIndex.query(target, k)            (built once per table: build_ms)
+  wrapper  pipeline.library.query(frame, target, ...)  (the cached index + the result DataFrame)
+  old      s_ret + body_distance + rank_with_ties over every row (library.query before issue 8, without
+           its DataFrame)
+  pandas   S_ret as pandas column arithmetic, sort_values, head (no tie-break)
+ratio = pandas / query. Every size also checks that query's ranking equals old's (rows, order, S_ret and
+body distances exactly) for 200 targets, and its best S_ret equals pandas' best. Target: query under 100 us
+median at 10^5 rows (issue 8). Prints a table, writes bench/out/retrieval.json and the ``retrieval``
+section of bench/results.json (the format of bench/run_all.py).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 import time
 from pathlib import Path
 
@@ -19,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
 TARGET_US_AT_1E5 = 100.0
 
 
@@ -51,14 +62,50 @@ def pandas_ranking(df: pd.DataFrame, l: float, t: float, v: float, w: tuple[floa
     return df.assign(s_ret=s).sort_values("s_ret", ascending=False, kind="stable").head(k)
 
 
-def _time(fn, reps: int) -> np.ndarray:  # type: ignore[no-untyped-def]
+def old_ranking(cols: dict[str, np.ndarray], target, w, tol: float, k: int):  # type: ignore[no-untyped-def]
+    """pipeline.library.query's ranking before issue 8 (s_ret, body_distance, rank_with_ties on every row)."""
+    from pipeline import similarity
+
+    score = similarity.s_ret(cols["step_length_m"], cols["period_s"], cols["speed_mps"],
+                             target_step_length_m=target.step_length_m, target_period_s=target.period_s,
+                             target_speed_mps=target.speed_mps, weights=w)
+    dist = similarity.body_distance({k_: v for k_, v in cols.items() if k_ in similarity.BODY_FEATURES}, dict(target.body))
+    order = similarity.rank_with_ties(score, dist, tie_tolerance=tol, top_k=k)
+    return order, score[order], dist[order]
+
+
+def _time(fn, reps: int) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+    """(wall, CPU) microseconds of each of ``reps`` calls fn(i). On a shared machine the wall time includes
+    waiting for a core (the p99 is then a scheduler time slice); the thread's CPU time does not."""
     fn(0)
-    out = np.empty(reps)
+    wall, cpu = np.empty(reps), np.empty(reps)
     for i in range(reps):
+        c = time.thread_time()
         a = time.perf_counter()
         fn(i)
-        out[i] = time.perf_counter() - a
-    return out * 1e6
+        wall[i] = time.perf_counter() - a
+        cpu[i] = time.thread_time() - c
+    return wall * 1e6, cpu * 1e6
+
+
+def _stats(us: np.ndarray) -> tuple[float, float]:
+    return float(np.median(us)), float(np.percentile(us, 99))
+
+
+def write_results_section(name: str, data: dict[str, object]) -> None:
+    """Put ``data`` as section ``name`` of bench/results.json, in bench/run_all.py's format (atomic replace)."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    import run_all
+
+    results = ROOT / "bench" / "results.json"
+    merged = run_all.merge_sections({name: data})[name]
+    merged["source"] = f"bench/out/{name}.json (bench/bench_{name}.py)"
+    merged["load_average"] = list(os.getloadavg())
+    doc = json.loads(results.read_text()) if results.exists() else {}
+    doc[name] = merged
+    tmp = results.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(doc, indent=2, sort_keys=True, default=str) + "\n")
+    os.replace(tmp, results)
 
 
 def main() -> int:
@@ -66,61 +113,84 @@ def main() -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[100, 1000, 10_000, 100_000, 1_000_000])
     ap.add_argument("--top", type=int, default=10)
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "out" / "retrieval.json")
+    ap.add_argument("--no-results", action="store_true", help="do not write bench/results.json")
     args = ap.parse_args()
 
-    from pipeline import library, similarity
+    from pipeline import library, retrieval, similarity
 
     cfg = library.LibraryConfig()
-    w = cfg.weights
+    w, tol, k = cfg.weights, cfg.tie_tolerance, args.top
     rng = np.random.default_rng(1)
+    load0 = os.getloadavg()
     rows = []
+    print("wall-clock median / p99 [us] (CPU median in brackets)")
+    print(f"{'rows':>9s} {'build ms':>9s} {'query':>22s} {'wrapper':>24s} {'old':>26s} {'pandas':>30s} "
+          f"{'pandas/query':>12s}  exact")
     for n in args.sizes:
         df = generated_index(n)
-        reps = int(np.clip(2e7 / n, 20, 2000)) if n >= 1000 else 2000
-        tg = [(float(l), float(t)) for l, t in zip(rng.uniform(0.08, 0.25, reps + 1), rng.uniform(0.8, 7.0, reps + 1), strict=True)]
-        targets = [library.Target(step_length_m=l, period_s=t, speed_mps=l / t, body={"height_m": 1.75}) for l, t in tg]
-        agree = 0
-        for i in range(min(reps, 20)):
-            q = library.query(df, targets[i], weights=w, tie_tolerance=0.0, top_k=1)
-            b = pandas_ranking(df, targets[i].step_length_m, targets[i].period_s, targets[i].speed_mps, w, 1)
-            agree += int(q["sample_id"].iloc[0] == b["sample_id"].iloc[0])
-        q_us = _time(lambda i: library.query(df, targets[i], weights=w, tie_tolerance=cfg.tie_tolerance,
-                                             top_k=args.top), reps)
-        lj, tj, vj = (df[c].to_numpy() for c in ("step_length_m", "period_s", "speed_mps"))
-        hj = df["height_m"].to_numpy()
-
-        def core(i: int) -> None:
-            tt = targets[i]
-            s = similarity.s_ret(lj, tj, vj, target_step_length_m=tt.step_length_m, target_period_s=tt.period_s,
-                                 target_speed_mps=tt.speed_mps, weights=w)
-            d = similarity.body_distance({"height_m": hj}, {"height_m": 1.75})
-            similarity.rank_with_ties(s, d, tie_tolerance=cfg.tie_tolerance, top_k=args.top)
-
-        c_us = _time(core, reps)
+        reps = 2000
+        slow_reps = int(np.clip(2e7 / n, 10, 2000))
+        tg = list(zip(rng.uniform(0.08, 0.25, reps + 1), rng.uniform(0.8, 7.0, reps + 1), strict=True))
+        targets = [library.Target(step_length_m=float(l), period_s=float(t), speed_mps=float(l / t),
+                                  body={"height_m": 1.75}) for l, t in tg]
+        b0 = time.perf_counter()
+        ri = retrieval.RetrievalIndex(df, weights=w, tie_tolerance=tol)
+        build_ms = (time.perf_counter() - b0) * 1e3
+        cols = {c: df[c].to_numpy() for c in ("step_length_m", "period_s", "speed_mps", *similarity.BODY_FEATURES)
+                if c in df.columns}
+        # exactness: the same rows, order, S_ret and distances as the old whole-table ranking; best = pandas' best
+        exact = 0
+        n_check = 200 if n <= 100_000 else 40
+        for i in range(n_check):
+            got = ri.query(targets[i], k)
+            order, score, dist = old_ranking(cols, targets[i], w, tol, k)
+            exact += int(np.array_equal(got.positions, order) and np.array_equal(got.s_ret, score)
+                         and np.array_equal(got.body_distance, dist))
+        # pandas sums w_i / (1 + d_i) in another order than s_ret: the same best value to rounding
+        best_agree = all(
+            abs(ri.query(targets[i], 1).s_ret[0] - pandas_ranking(df, targets[i].step_length_m, targets[i].period_s,
+                                                                  targets[i].speed_mps, w, 1)["s_ret"].iloc[0]) < 1e-12
+            for i in range(10))
+        q_us = _time(lambda i: ri.query(targets[i], k), reps)
+        library.query(df, targets[0], weights=w, tie_tolerance=tol, top_k=k)  # builds the cached index
+        wr_us = _time(lambda i: library.query(df, targets[i], weights=w, tie_tolerance=tol, top_k=k), min(reps, 500))
+        o_us = _time(lambda i: old_ranking(cols, targets[i], w, tol, k), slow_reps)
         p_us = _time(lambda i: pandas_ranking(df, targets[i].step_length_m, targets[i].period_s,
-                                              targets[i].speed_mps, w, args.top), max(reps // 4, 10))
-        rows.append({
-            "rows": n, "reps": reps,
-            "query_median_us": float(np.median(q_us)), "query_p99_us": float(np.percentile(q_us, 99)),
-            "core_median_us": float(np.median(c_us)), "core_p99_us": float(np.percentile(c_us, 99)),
-            "pandas_median_us": float(np.median(p_us)), "pandas_p99_us": float(np.percentile(p_us, 99)),
-            "ratio_pandas_over_query": float(np.median(p_us) / np.median(q_us)),
-            "top1_agreement": agree / min(reps, 20),
-        })
-        r = rows[-1]
-        print(f"{n:>9} rows: query {r['query_median_us']:>10.1f} us (p99 {r['query_p99_us']:>10.1f})  core "
-              f"{r['core_median_us']:>9.1f} us  pandas {r['pandas_median_us']:>10.1f} us (p99 {r['pandas_p99_us']:>10.1f})"
-              f"  pandas/query {r['ratio_pandas_over_query']:>5.1f}x  top-1 agree {r['top1_agreement']:.0%}", flush=True)
+                                              targets[i].speed_mps, w, k), max(slow_reps // 4, 10))
+        r = {"rows": n, "reps": reps, "build_ms": build_ms, "top_k": k,
+             "exact_share": exact / n_check, "exact_checked": n_check, "best_equals_pandas": best_agree}
+        for name, (wall, cpu) in (("query", q_us), ("wrapper", wr_us), ("old", o_us), ("pandas", p_us)):
+            r[f"{name}_median_us"], r[f"{name}_p99_us"] = _stats(wall)
+            r[f"{name}_cpu_median_us"], r[f"{name}_cpu_p99_us"] = _stats(cpu)
+        r["ratio_pandas_over_query"] = r["pandas_median_us"] / r["query_median_us"]
+        r["ratio_old_over_query"] = r["old_median_us"] / r["query_median_us"]
+        r["ratio_pandas_over_query_cpu"] = r["pandas_cpu_median_us"] / r["query_cpu_median_us"]
+        rows.append(r)
+        def cell(name: str) -> str:
+            return (f"{r[name + '_median_us']:.0f} / {r[name + '_p99_us']:.0f} ({r[name + '_cpu_median_us']:.0f})")
+
+        print(f"{n:>9d} {build_ms:9.1f} {cell('query'):>22s} {cell('wrapper'):>24s} {cell('old'):>26s} "
+              f"{cell('pandas'):>30s} {r['ratio_pandas_over_query']:12.0f}  {exact}/{n_check}"
+              f"{'' if best_agree else ' (best != pandas!)'}", flush=True)
+    load1 = os.getloadavg()
+    summary: dict[str, object] = {"target_us_at_1e5": TARGET_US_AT_1E5, "top_k": k, "load_average_start": list(load0),
+                                  "load_average_end": list(load1),
+                                  "all_exact": all(r["exact_share"] == 1.0 and r["best_equals_pandas"] for r in rows)}
     at = next((r for r in rows if r["rows"] == 100_000), None)
-    summary = {"target_us_at_1e5": TARGET_US_AT_1E5, "top_k": args.top}
     if at:
-        summary.update(query_median_us_at_1e5=at["query_median_us"], core_median_us_at_1e5=at["core_median_us"],
+        summary.update(query_median_us_at_1e5=at["query_median_us"], query_p99_us_at_1e5=at["query_p99_us"],
+                       query_cpu_median_us_at_1e5=at["query_cpu_median_us"],
                        met=at["query_median_us"] < TARGET_US_AT_1E5,
-                       over_target_factor=at["query_median_us"] / TARGET_US_AT_1E5)
-        print(f"target < {TARGET_US_AT_1E5:.0f} us at 1e5: query {at['query_median_us']:.0f} us "
-              f"({summary['over_target_factor']:.1f}x the target); numpy core {at['core_median_us']:.0f} us")
+                       met_cpu=at["query_cpu_median_us"] < TARGET_US_AT_1E5,
+                       ratio_pandas_over_query_at_1e5=at["ratio_pandas_over_query"])
+        print(f"target < {TARGET_US_AT_1E5:.0f} us median at 1e5: query {at['query_median_us']:.0f} us wall "
+              f"({'met' if summary['met'] else 'NOT met'}), {at['query_cpu_median_us']:.0f} us CPU; pandas {at['pandas_median_us']:.0f} us "
+              f"= {at['ratio_pandas_over_query']:.0f}x; load average {load0[0]:.2f} -> {load1[0]:.2f} (2 cores)")
+    data = {"rows": rows, "summary": summary}
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"rows": rows, "summary": summary}, indent=2, sort_keys=True) + "\n")
+    args.json.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    if not args.no_results:
+        write_results_section("retrieval", data)
     return 0
 
 

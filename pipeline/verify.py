@@ -23,6 +23,7 @@ Metrics (per friction; the sample's verdict is the worst):
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import math
 import os
 import sys
@@ -221,22 +222,108 @@ def _foot_links(robot: RobotModel) -> dict[str, set[str]]:
     return out
 
 
+def _c_flush() -> None:
+    """fflush(NULL): write out C stdio buffers (PyBullet prints with printf; a pipe's buffer outlives dup2)."""
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
+
+
 @contextlib.contextmanager
-def _stdout_silenced() -> Iterator[None]:
+def _fds_silenced(*fds: int) -> Iterator[None]:
+    """Send the file descriptors to /dev/null for the block, C-level prints included (flushed inside)."""
     try:
         sys.stdout.flush()
-        saved = os.dup(1)
+        sys.stderr.flush()
+        saved = [os.dup(fd) for fd in fds]
     except (OSError, ValueError):
         yield
         return
+    _c_flush()
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
-        os.dup2(devnull, 1)
+        for fd in fds:
+            os.dup2(devnull, fd)
         yield
     finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+        _c_flush()  # what the block printf'ed into the C buffers goes to /dev/null, not to the real fd later
+        for fd, keep in zip(fds, saved, strict=True):
+            os.dup2(keep, fd)
+            os.close(keep)
         os.close(devnull)
+
+
+@contextlib.contextmanager
+def _stdout_silenced() -> Iterator[None]:
+    """fd 1 to /dev/null for the block (PyBullet's DIRECT connect prints "argv[0]=" there)."""
+    with _fds_silenced(1):
+        yield
+
+
+def engine_parameters(cfg: VerifyConfig) -> dict[str, Any]:
+    """Keyword arguments of ``setPhysicsEngineParameter`` for ``cfg`` (pipeline.follow.trial can share them).
+
+    ``deterministicOverlappingPairs`` sorts the broadphase pairs, so the same inputs give the same contacts
+    in the same order (byte-identical runs).
+    """
+    return {"numSolverIterations": int(cfg.solver_iterations), "deterministicOverlappingPairs": 1}
+
+
+def _pybullet() -> Any:
+    """The pybullet module, imported with its build-time banner (printed by the C module on fd 2) silenced."""
+    if "pybullet" not in sys.modules:
+        with _fds_silenced(1, 2):
+            import pybullet  # noqa: F401
+    return sys.modules["pybullet"]
+
+
+def quaternion_matrices(quat: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(..., 3, 3) rotation matrices of (..., 4) quaternions (x, y, z, w), PyBullet's order (normalised here)."""
+    q = np.asarray(quat, dtype=np.float64)
+    s = 2.0 / np.sum(q * q, axis=-1)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    xs, ys, zs = x * s, y * s, z * s
+    wx, wy, wz = w * xs, w * ys, w * zs
+    xx, xy, xz = x * xs, x * ys, x * zs
+    yy, yz, zz = y * ys, y * zs, z * zs
+    out = np.empty(q.shape[:-1] + (3, 3))
+    out[..., 0, 0], out[..., 0, 1], out[..., 0, 2] = 1.0 - (yy + zz), xy - wz, xz + wy
+    out[..., 1, 0], out[..., 1, 1], out[..., 1, 2] = xy + wz, 1.0 - (xx + zz), yz - wx
+    out[..., 2, 0], out[..., 2, 1], out[..., 2, 2] = xz - wy, yz + wx, 1.0 - (xx + yy)
+    return out
+
+
+def support_margins(point_xy: NDArray[np.float64], corners_xy: NDArray[np.float64],
+                    mask: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
+    """:func:`support_margin` of many points at once: (M,) signed distances [m] to each row's hull.
+
+    Args:
+        point_xy: (M, 2) points.
+        corners_xy: (M, K, 2) the polygon corners of each row (K <= 8 or so: the work is M K^3).
+        mask: (M, K) which corners count (each row needs >= 3 not collinear); None = all.
+
+    The hull's edges are the corner pairs (i, j) with every other counted corner on the left of (or on)
+    the line i -> j; the margin is the smallest signed distance of the point to those lines (positive
+    inside). Collinear corners give several pairs on one edge line: the same distance.
+    """
+    c = np.asarray(corners_xy, dtype=np.float64)
+    p = np.asarray(point_xy, dtype=np.float64)
+    m_rows, k = c.shape[0], c.shape[1]
+    valid = np.ones((m_rows, k), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    i_idx, j_idx = np.nonzero(~np.eye(k, dtype=bool))  # ordered pairs i != j
+    a, b = c[:, i_idx], c[:, j_idx]  # (M, P, 2)
+    edge = b - a
+    length = np.hypot(edge[..., 0], edge[..., 1])
+    rel = c[:, None, :, :] - a[:, :, None, :]  # (M, P, K, 2): every corner from the pair's start
+    cross = edge[..., None, 0] * rel[..., 1] - edge[..., None, 1] * rel[..., 0]
+    # a corner that does not count never vetoes a pair; a pair through one is no edge
+    left = (cross >= -1e-12) | ~valid[:, None, :]
+    is_edge = left.all(axis=2) & valid[:, i_idx] & valid[:, j_idx] & (length > 1e-12)
+    relp = p[:, None, :] - a
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dist = (edge[..., 0] * relp[..., 1] - edge[..., 1] * relp[..., 0]) / length
+    return np.where(is_edge, dist, np.inf).min(axis=1)
 
 
 def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, friction: float,
@@ -250,9 +337,13 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
         cfg: simulation settings and thresholds.
         friction: foot-ground friction coefficient (the foot's lateralFriction; the plane has 1.0).
         duration_s: simulate only this long (default: the whole sample).
+
+    The loop does per step only what the physics needs (the servo targets, ``stepSimulation``); every
+    ``record_every`` steps it reads the raw states into preallocated arrays (joints, base, the two sole
+    links' poses, the contact forces) and checks for a fall; everything derived (sole poses, CoP, support
+    polygon margins, Euler angles) is computed from those arrays after the loop, vectorised.
     """
-    import pybullet
-    from pybullet_utils.bullet_client import BulletClient
+    pb = _pybullet()
 
     t_plan, q_plan = joint_targets(frame, robot)
     if t_plan.size < 2 or not np.all(np.diff(t_plan) > 0):
@@ -273,158 +364,183 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
     record_every = max(1, round(1.0 / (cfg.record_rate_hz * dt)))
 
     with _stdout_silenced():  # the DIRECT connect prints "argv[0]=" on fd 1
-        c = BulletClient(connection_mode=pybullet.DIRECT)
+        cid = pb.connect(pb.DIRECT)
+    kw = {"physicsClientId": cid}
     try:
-        c.setGravity(0.0, 0.0, -GRAVITY_MPS2)
-        c.setTimeStep(dt)
-        c.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations, deterministicOverlappingPairs=1)
-        plane = c.createMultiBody(0, c.createCollisionShape(pybullet.GEOM_PLANE))
-        c.changeDynamics(plane, -1, lateralFriction=1.0)
-        flags = pybullet.URDF_USE_INERTIA_FROM_FILE
+        pb.setGravity(0.0, 0.0, -GRAVITY_MPS2, **kw)
+        pb.setTimeStep(dt, **kw)
+        pb.setPhysicsEngineParameter(**engine_parameters(cfg), **kw)
+        plane = pb.createMultiBody(0, pb.createCollisionShape(pb.GEOM_PLANE, **kw), **kw)
+        pb.changeDynamics(plane, -1, lateralFriction=1.0, **kw)
+        flags = pb.URDF_USE_INERTIA_FROM_FILE
         if cfg.self_collision:
-            flags |= pybullet.URDF_USE_SELF_COLLISION | pybullet.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
-        body = c.loadURDF(str(robot.urdf_path), [0.0, 0.0, 1.0], [0, 0, 0, 1], flags=flags)
-        link_index = {c.getJointInfo(body, i)[12].decode(): i for i in range(c.getNumJoints(body))}
+            flags |= pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
+        body = pb.loadURDF(str(robot.urdf_path), [0.0, 0.0, 1.0], [0, 0, 0, 1], flags=flags, **kw)
+        infos = [pb.getJointInfo(body, i, **kw) for i in range(pb.getNumJoints(body, **kw))]
+        link_index = {info[12].decode(): info[0] for info in infos}
         link_index[robot.base_link] = -1
-        joint_index = {c.getJointInfo(body, i)[1].decode(): i for i in range(c.getNumJoints(body))}
+        joint_index = {info[1].decode(): info[0] for info in infos}
         jidx = [joint_index[n] for n in robot.joint_names]
         if cfg.self_collision:
             for a, b in (robot.contact.get("self_collision_exclude") or []):
                 if a in link_index and b in link_index:
-                    c.setCollisionFilterPair(body, body, link_index[a], link_index[b], 0)
+                    pb.setCollisionFilterPair(body, body, link_index[a], link_index[b], 0, **kw)
         contact = contact_parameters(cfg, robot.total_mass_kg)
         feet = _foot_links(robot)
         foot_idx = {s: {link_index[n] for n in feet[s]} for s in SIDES}
-        foot_of = {i: s for s in SIDES for i in foot_idx[s]}
+        foot_of = {i: SIDES.index(s) for s in SIDES for i in foot_idx[s]}
         for i in foot_of:
             if cfg.contact_mapping == "pybullet_default":
-                c.changeDynamics(body, i, lateralFriction=friction, frictionAnchor=int(cfg.friction_anchor))
+                pb.changeDynamics(body, i, lateralFriction=friction, frictionAnchor=int(cfg.friction_anchor), **kw)
             else:
-                c.changeDynamics(body, i, lateralFriction=friction, contactStiffness=contact.stiffness_n_per_m,
-                                 contactDamping=contact.damping_n_s_per_m, frictionAnchor=int(cfg.friction_anchor))
+                pb.changeDynamics(body, i, lateralFriction=friction, contactStiffness=contact.stiffness_n_per_m,
+                                  contactDamping=contact.damping_n_s_per_m, frictionAnchor=int(cfg.friction_anchor),
+                                  **kw)
         # zero the default velocity motors' hold so only our servos act, then the first pose
         for i, q0, v0 in zip(jidx, q_plan[0], qd_plan[0], strict=True):
-            c.resetJointState(body, i, float(q0), float(v0))
-        sole_idx = {s: link_index[robot.legs[s].sole_link] for s in SIDES}
-        sole_off = {s: np.asarray(robot.legs[s].sole_link_offset_m) for s in SIDES}
+            pb.resetJointState(body, i, float(q0), float(v0), **kw)
+        sole_links = [link_index[robot.legs[s].sole_link] for s in SIDES]
+        sole_off = np.array([robot.legs[s].sole_link_offset_m for s in SIDES], dtype=np.float64)  # (2, 3)
 
-        def soles() -> dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]:
-            out = {}
-            for s in SIDES:
-                ls = c.getLinkState(body, sole_idx[s], computeForwardKinematics=True)
-                rot = np.array(c.getMatrixFromQuaternion(ls[5])).reshape(3, 3)
-                out[s] = (np.array(ls[4]) + rot @ sole_off[s], rot)
-            return out
+        def sole_poses() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+            """(2, 3) sole centres [m] and (2, 3, 3) sole orientations, left then right."""
+            ls = pb.getLinkStates(body, sole_links, computeForwardKinematics=1, **kw)
+            rot = np.array([np.reshape(pb.getMatrixFromQuaternion(st[5], **kw), (3, 3)) for st in ls])
+            return np.array([st[4] for st in ls]) + np.einsum("sij,sj->si", rot, sole_off), rot
 
-        s0 = soles()
-        mid0 = (s0["l"][0] + s0["r"][0]) / 2.0
-        z0 = min(s0["l"][0][2], s0["r"][0][2])
+        s0, _ = sole_poses()
+        mid0 = (s0[0] + s0[1]) / 2.0
+        z0 = min(s0[0][2], s0[1][2])
         plan_mid = planned_mid_sole(frame)
         target_xy = plan_mid[0] if plan_mid is not None else np.zeros(2)
         # PyBullet's base position is the base link's inertial frame: move it by the sole offset
-        inertial0 = np.array(c.getBasePositionAndOrientation(body)[0])
+        inertial0 = np.array(pb.getBasePositionAndOrientation(body, **kw)[0])
         base0 = inertial0 + np.array([target_xy[0] - mid0[0], target_xy[1] - mid0[1], -z0])
-        c.resetBasePositionAndOrientation(body, base0.tolist(), [0, 0, 0, 1])
+        pb.resetBasePositionAndOrientation(body, base0.tolist(), [0, 0, 0, 1], **kw)
         base_h0 = float(base0[2])
+        min_base_z = cfg.fall_base_height_ratio * base_h0
+        max_tilt_cos = math.cos(math.radians(cfg.fall_trunk_tilt_deg))
 
         n_rec = n_steps // record_every
-        rec_t = np.zeros(n_rec)
-        rec_q = np.zeros((n_rec, len(jidx)))
-        rec_tau = np.zeros((n_rec, len(jidx)))
-        rec_rpy = np.zeros((n_rec, 3))
-        rec_tilt = np.zeros(n_rec)
-        rec_cop = np.full((n_rec, 2), np.nan)
-        rec_margin = np.full(n_rec, np.nan)
-        rec_force = np.zeros((n_rec, 2))
-        rec_sole = np.zeros((n_rec, 2, 2))
-        rec_tilt_sole = np.zeros((n_rec, 2))
-        rec_k = np.zeros(n_rec, dtype=np.int64)
+        # raw records, appended as PyBullet returns them (cheaper than numpy row writes), arrays after the loop
+        raw_joints: list[tuple[Any, ...]] = []
+        raw_base: list[tuple[Any, ...]] = []
+        raw_soles: list[tuple[Any, ...]] = []
+        raw_contact: list[tuple[float, float, float, float]] = []  # (force l, force r, sum f x, sum f y)
         fell_reason: str | None = None
-        fell_time: float | None = None
         forces = [float(e) for e in robot.effort]
         kp = [cfg.position_gain] * len(jidx)
         kd = [cfg.velocity_gain] * len(jidx)
         q_list = q_cmd[:-1].tolist()
         qd_list = qd_cmd[:-1].tolist()
-        pos_ctrl = pybullet.POSITION_CONTROL
+        pos_ctrl = pb.POSITION_CONTROL
+        control, step = pb.setJointMotorControlArray, pb.stepSimulation
+        joint_states, base_state = pb.getJointStates, pb.getBasePositionAndOrientation
+        link_states, contact_points = pb.getLinkStates, pb.getContactPoints
         # settle: hold the first pose so the contacts load up (PyBullet builds a box's 4-point manifold over
-        # the first steps, and the robot sinks its 17 um) before the sample and the measurements start
+        # the first steps, and the robot sinks its 17 um) before the sample and the measurements start. The
+        # motors keep their targets between steps: one command holds the pose.
+        control(body, jidx, pos_ctrl, targetPositions=q_list[0], targetVelocities=[0.0] * len(jidx),
+                forces=forces, positionGains=kp, velocityGains=kd, physicsClientId=cid)
         for _ in range(int(round(cfg.settle_s / dt))):
-            c.setJointMotorControlArray(body, jidx, pos_ctrl, targetPositions=q_list[0], targetVelocities=[0.0] * len(jidx),
-                                        forces=forces, positionGains=kp, velocityGains=kd)
-            c.stepSimulation()
+            step(physicsClientId=cid)
         n_done = 0
         r = 0
-        for k in range(n_steps):
-            c.setJointMotorControlArray(body, jidx, pos_ctrl, targetPositions=q_list[k], targetVelocities=qd_list[k],
-                                        forces=forces, positionGains=kp, velocityGains=kd)
-            c.stepSimulation()
-            n_done = k + 1
-            if n_done % record_every or r >= n_rec:
+        k = 0
+        while k < n_steps:
+            stop = min(n_steps, (r + 1) * record_every) if r < n_rec else n_steps
+            for k in range(k, stop):  # noqa: B020 - k continues where the block ends
+                control(body, jidx, pos_ctrl, targetPositions=q_list[k], targetVelocities=qd_list[k],
+                        forces=forces, positionGains=kp, velocityGains=kd, physicsClientId=cid)
+                step(physicsClientId=cid)
+            k = stop
+            n_done = stop
+            if r >= n_rec or stop != (r + 1) * record_every:
                 continue
-            rec_k[r] = k
-            rec_t[r] = t_steps[k] - t_plan[0]
-            states = c.getJointStates(body, jidx)
-            rec_q[r] = [st[0] for st in states]
-            rec_tau[r] = [st[3] for st in states]
-            pos, orn = c.getBasePositionAndOrientation(body)
-            rec_rpy[r] = c.getEulerFromQuaternion(orn)
-            rot_b = c.getMatrixFromQuaternion(orn)
-            rec_tilt[r] = math.degrees(math.acos(max(-1.0, min(1.0, rot_b[8]))))
-            sl = soles()
-            rec_sole[r, 0] = sl["l"][0][:2]
-            # sole tilt from horizontal: the angle of the sole's normal (its z axis) to the world z
-            rec_tilt_sole[r] = [sl[s][1][2, 2] for s in SIDES]
-            rec_sole[r, 1] = sl["r"][0][:2]
-            fsum, pxy = np.zeros(2), np.zeros(2)
+            # a record: raw states only (the derived metrics are computed after the loop)
+            raw_joints.append(joint_states(body, jidx, physicsClientId=cid))
+            pos, orn = base_state(body, physicsClientId=cid)
+            raw_base.append((pos, orn))
+            raw_soles.append(link_states(body, sole_links, computeForwardKinematics=1, physicsClientId=cid))
+            f_l = f_r = fx = fy = 0.0
             other: int | None = None
-            for cp in c.getContactPoints(bodyA=body, bodyB=plane):
+            for cp in contact_points(bodyA=body, bodyB=plane, physicsClientId=cid):
                 li, fn = cp[3], cp[9]
                 side = foot_of.get(li)
                 if side is None:
                     if fn > 0.0:
                         other = li
                     continue
-                fsum[SIDES.index(side)] += fn
-                pxy += fn * np.asarray(cp[6][:2])
-            rec_force[r] = fsum
-            total = fsum.sum()
-            if total > cfg.min_contact_force_n:
-                rec_cop[r] = pxy / total
-                corners = [foot_corners(sl[s][0], sl[s][1], robot.foot_length_m, robot.foot_width_m)
-                           for i, s in enumerate(SIDES) if fsum[i] > cfg.min_contact_force_n]
-                if corners:
-                    rec_margin[r] = support_margin(rec_cop[r], np.vstack(corners))
+                if side:
+                    f_r += fn
+                else:
+                    f_l += fn
+                pt = cp[6]
+                fx += fn * pt[0]
+                fy += fn * pt[1]
+            raw_contact.append((f_l, f_r, fx, fy))
             r += 1
-            if rec_tilt[r - 1] > cfg.fall_trunk_tilt_deg:
-                fell_reason = f"trunk tilt {rec_tilt[r - 1]:.1f} deg > {cfg.fall_trunk_tilt_deg:g} deg"
-            elif pos[2] < cfg.fall_base_height_ratio * base_h0:
+            # trunk tilt from vertical: the base z axis's z component (1 - 2 (x^2 + y^2) of the quaternion)
+            cos_tilt = 1.0 - 2.0 * (orn[0] * orn[0] + orn[1] * orn[1])
+            if cos_tilt < max_tilt_cos:
+                tilt = math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt))))
+                fell_reason = f"trunk tilt {tilt:.1f} deg > {cfg.fall_trunk_tilt_deg:g} deg"
+            elif pos[2] < min_base_z:
                 fell_reason = f"base height {pos[2]:.3f} m < {cfg.fall_base_height_ratio:g} x start {base_h0:.3f} m"
             elif other is not None:
-                name = robot.base_link if other == -1 else c.getJointInfo(body, other)[12].decode()
+                name = robot.base_link if other == -1 else infos[other][12].decode()
                 fell_reason = f"link {name} touched the ground"
             if fell_reason is not None:
-                fell_time = float(rec_t[r - 1])
                 break
-        final = soles()
+        final, _ = sole_poses()
+        n = r
+        rec_rpy = np.array([pb.getEulerFromQuaternion(b[1], **kw) for b in raw_base]).reshape(n, 3)
     finally:
-        c.disconnect()
+        pb.disconnect(cid)
 
-    n = r
-    rec_t, rec_q, rec_tau, rec_rpy, rec_tilt = rec_t[:n], rec_q[:n], rec_tau[:n], rec_rpy[:n], rec_tilt[:n]
-    rec_cop, rec_margin, rec_force, rec_sole, rec_k = rec_cop[:n], rec_margin[:n], rec_force[:n], rec_sole[:n], rec_k[:n]
-    stance = rec_force > cfg.min_contact_force_n
-    sole_tilt = np.degrees(np.arccos(np.clip(rec_tilt_sole[:n], -1.0, 1.0)))
+    n_j = len(robot.joint_names)
+    rec_q = np.array([[st[0] for st in js] for js in raw_joints]).reshape(n, n_j)
+    rec_tau = np.array([[st[3] for st in js] for js in raw_joints]).reshape(n, n_j)
+    rec_orn = np.array([b[1] for b in raw_base]).reshape(n, 4)
+    rec_link_pos = np.array([(ls[0][4], ls[1][4]) for ls in raw_soles]).reshape(n, 2, 3)
+    rec_link_orn = np.array([(ls[0][5], ls[1][5]) for ls in raw_soles]).reshape(n, 2, 4)
+    contact_rec = np.array(raw_contact).reshape(n, 4)
+    rec_force, rec_fxy = contact_rec[:, :2], contact_rec[:, 2:]
+
+    rec_k = (np.arange(n) + 1) * record_every - 1  # the step each record follows
+    rec_t = t_steps[rec_k] - t_plan[0] if n else np.zeros(0)
+    fell_time = float(rec_t[n - 1]) if fell_reason is not None else None
+    rot_base = quaternion_matrices(rec_orn)
+    rec_tilt = np.degrees(np.arccos(np.clip(rot_base[:, 2, 2], -1.0, 1.0)))
+    rot_sole = quaternion_matrices(rec_link_orn)  # (n, 2, 3, 3)
+    sole_pos = rec_link_pos + np.einsum("nsij,sj->nsi", rot_sole, sole_off)  # (n, 2, 3)
+    rec_sole = sole_pos[..., :2]
+    in_contact = rec_force > cfg.min_contact_force_n  # (n, 2)
+    total = rec_force.sum(axis=1)
+    has_cop = total > cfg.min_contact_force_n
+    rec_cop = np.full((n, 2), np.nan)
+    rec_cop[has_cop] = rec_fxy[has_cop] / total[has_cop, None]
+    rec_margin = np.full(n, np.nan)
+    rows = np.flatnonzero(has_cop & in_contact.any(axis=1))
+    if rows.size:
+        hx, hy = robot.foot_length_m / 2.0, robot.foot_width_m / 2.0
+        local = np.array([[hx, hy, 0.0], [-hx, hy, 0.0], [-hx, -hy, 0.0], [hx, -hy, 0.0]])
+        corners = (sole_pos[rows, :, None, :] + np.einsum("nsij,cj->nsci", rot_sole[rows], local))[..., :2]
+        rec_margin[rows] = support_margins(rec_cop[rows], corners.reshape(rows.size, 8, 2),
+                                           np.repeat(in_contact[rows], 4, axis=1))
+    stance = in_contact
+    # sole tilt from horizontal: the angle of the sole's normal (its z axis) to the world z
+    sole_tilt = np.degrees(np.arccos(np.clip(rot_sole[..., 2, 2], -1.0, 1.0)))
     sole_tilt_stance = sole_tilt[stance]
     err = rec_q - q_steps[rec_k] if n else np.zeros((0, len(ROLES)))
     err_deg = np.degrees(np.abs(err))
     slips: dict[str, list[float]] = {}
     for i, s in enumerate(SIDES):
-        slips[s] = stance_slips(rec_force[:, i] > cfg.min_contact_force_n, rec_sole[:, i])
+        slips[s] = stance_slips(in_contact[:, i], rec_sole[:, i])
     all_slips = slips["l"] + slips["r"]
     # distance walked: mid-sole x from start to the end of the run; planned: the plan over the same span
     mid_start = target_xy
-    mid_end = (final["l"][0][:2] + final["r"][0][:2]) / 2.0
+    mid_end = (final[0][:2] + final[1][:2]) / 2.0
     t_run = n_done * dt
     if plan_mid is not None:
         plan_end = np.array([np.interp(t_plan[0] + t_run, t_plan, plan_mid[:, i]) for i in range(2)])

@@ -366,3 +366,58 @@ def test_cli_folder_in_parallel(robot, tmp_path: Path) -> None:  # type: ignore[
     assert "failed verification: at 0.8: fell" in res.output  # the leaning sample, reported as a warning
     a, b = read_json(tmp_path / "verified" / "a.json"), read_json(tmp_path / "verified" / "b.json")
     assert a["passed"] and not b["passed"] and b["fell"]
+
+
+# ------------------------------------------------------------------------------------------- issue 8: the fast loop
+def test_support_margins_equal_the_hull_margin() -> None:
+    """The vectorised margin (corner pairs as hull edges) equals support_margin's hull, inside and outside, one
+    or two feet, collinear front edges included."""
+    rng = np.random.default_rng(0)
+    pts, corners, masks, want = [], [], [], []
+    for i in range(300):
+        yaw_l, yaw_r = rng.uniform(-0.3, 0.3, 2) * (i % 3 != 0)  # every third: both feet straight (collinear edges)
+        dx = rng.uniform(-0.2, 0.2) * (i % 5 != 0)
+        rot = [np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]) for a in (yaw_l, yaw_r)]
+        c = np.vstack([verify.foot_corners(np.array([dx, 0.0625, 0.0]), rot[0], 0.16, 0.10),
+                       verify.foot_corners(np.array([0.0, -0.0625, 0.0]), rot[1], 0.16, 0.10)])
+        m = np.ones(8, dtype=bool)
+        if i % 4 == 1:
+            m[:4] = False  # right foot only
+        p = rng.uniform([-0.2, -0.15], [0.2, 0.15])
+        pts.append(p), corners.append(c), masks.append(m)
+        want.append(verify.support_margin(p, c[m]))
+    got = verify.support_margins(np.array(pts), np.array(corners), np.array(masks))
+    assert np.allclose(got, want, rtol=0, atol=1e-12)
+    assert (np.array(want) < 0).any() and (np.array(want) > 0).any()
+
+
+def test_quaternion_matrices_match_pybullet() -> None:
+    """The vectorised quaternion -> matrix equals PyBullet's getMatrixFromQuaternion."""
+    pb = verify._pybullet()
+    q = np.random.default_rng(1).normal(size=(50, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    want = np.array([np.reshape(pb.getMatrixFromQuaternion(x.tolist()), (3, 3)) for x in q])
+    assert np.allclose(verify.quaternion_matrices(q), want, rtol=0, atol=1e-15)
+
+
+def test_simulate_is_deterministic(robot) -> None:  # type: ignore[no-untyped-def]
+    """Two runs of the same sample give identical results (every number, the CoP trace included)."""
+    frame = squat(robot, duration_s=0.6)
+    a = verify.simulate(frame, robot, CFG, friction=0.3)
+    b = verify.simulate(frame, robot, CFG, friction=0.3)
+    import json
+    assert json.dumps(a, sort_keys=True, default=str) == json.dumps(b, sort_keys=True, default=str)
+
+
+def test_no_pybullet_banner_on_stdout_or_stderr() -> None:
+    """Importing PyBullet through verify prints neither its build-time banner nor "argv[0]" (fd 1 and 2)."""
+    import subprocess
+    import sys
+
+    code = ("import numpy as np, pandas as pd\nfrom pipeline import verify\nfrom pipeline.robot.model import load_robot\n"
+            "r = load_robot('gorobot2')\nt = np.arange(0.0, 0.05, 0.001)\n"
+            "f = pd.DataFrame({'time_s': t, **{j: np.zeros(t.size) for j in r.joint_names}})\n"
+            "verify.simulate(f, r, verify.VerifyConfig(), friction=0.8)\nprint('done')\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=Path(__file__).parent.parent,
+                         check=True)
+    assert res.stdout == "done\n" and "build time" not in res.stderr and "argv" not in res.stderr
