@@ -347,12 +347,12 @@ def retarget(
     # the cycle comes from the straight stretch kinematics chose, turned onto +X: a trial that turns gives
     # only the swings of that stretch (lift-off and landing inside it), never one across a turn
     stretch = straight_stretch(info, h["t"], trial)
-    swings_all = compose.human_swings(h["t"], h["soles"], h["contact"]) if stretch.whole_trial else []
     if not stretch.whole_trial:
         h = _along_stretch(h, stretch)
-        swings_all = [w for w in compose.human_swings(h["t"], h["soles"], h["contact"])
-                      if w.lift_s >= stretch.start_s and w.land_s <= stretch.end_s]
-    where = "" if stretch.whole_trial else (f" in the straight stretch {stretch.start_s:.2f}-{stretch.end_s:.2f} s")
+    swings_all = compose.human_swings(h["t"], h["soles"], h["contact"])
+    if not stretch.whole_trial:
+        swings_all = [w for w in swings_all if w.lift_s >= stretch.start_s and w.land_s <= stretch.end_s]
+    where = "" if stretch.whole_trial else f" in the straight stretch {stretch.start_s:.2f}-{stretch.end_s:.2f} s"
     steady = compose.steady_swings(swings_all, trim=cfg.trim_swings, n_cycles=cfg.n_steady_cycles)
     if len(steady) < 2 * cfg.min_steady_cycles:
         raise TrialUnusable(trial, "retarget", f"{len(steady) // 2} steady gait cycles (of {len(swings_all)} "
