@@ -487,7 +487,8 @@ def _print_summary(d: dict[str, object], n_seeds: int | None = None) -> None:
     counts = Counter(d["counts"])
     n_err = counts["input_error"]
     placed = sum(d.get("input_error_positioned_per_reader", {}).values())
-    print(f"\ncases tried: {d['cases']}" + (f" over {n_seeds} seed files" if n_seeds else "") + f" ({d['wall_s']:.0f} s)")
+    over = f" over {n_seeds} seed files" if n_seeds else ""
+    print(f"\ncases tried: {d['cases']}{over} ({d['wall_s']:.0f} s)")
     print(f"  raised InputError: {n_err} ({placed} naming a line/frame/marker/byte offset; "
           "the rest are whole-file problems)")
     print(f"  passed (output written): {counts['passed']}")
@@ -521,7 +522,8 @@ def main() -> int:
                     help="[ingest] c3d_read_timeout_s for the cases (the C3D reader's child process) [s]")
     ap.add_argument("--case-timeout-s", type=float, default=300.0, help="watchdog per case [s]")
     ap.add_argument("--max-memory-gb", type=float, default=4.0,
-                    help="address-space limit of the process (a runaway allocation is a MemoryError, not the OOM killer)")
+                    help="address-space limit of the process [GB] (a runaway allocation is a MemoryError, "
+                         "not the OOM killer); 0 = none")
     ap.add_argument("--merge", nargs="+", type=Path, default=None,
                     help="merge these runs' JSON files into --out and the 'fuzz' section of --results; run nothing")
     ap.add_argument("--results", type=Path, default=ROOT / "bench" / "results.json")
