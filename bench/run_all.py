@@ -69,6 +69,7 @@ SECTIONS = {
     "verify": ("verify",),
     "ik": ("ik",),
     "memory": ("memory",),
+    "fuzz": ("fuzz",),
 }
 
 
@@ -136,6 +137,10 @@ def summarise(name: str, data: dict) -> dict[str, object] | None:  # noqa: PLR09
                 "value": {r["n_samples"]: r["peak_growth_bytes"] / 1e6 for r in runs},
                 "baseline": "holding every sample in memory (linear growth)",
                 "baseline_value": (data.get("linear_growth_bytes") or 0) / 1e6, "ratio": data.get("growth_share_of_linear")}
+    if name == "fuzz":
+        return {"figure": "mutated reader inputs tried (bench/fuzz_readers.py)", "value": data.get("cases"),
+                "unhandled": data.get("unhandled"), "target": ">= 10,000 cases, 0 unhandled",
+                "met": (data.get("cases") or 0) >= 10_000 and data.get("unhandled") == 0}
     return None
 
 

@@ -130,3 +130,41 @@ def test_check_transition_refuses_large_jump(model) -> None:  # type: ignore[no-
                                   rate_hz=1000.0, velocity_safety=0.95, min_zmp_margin_m=0.0, stance="r",
                                   max_jump_deg=10.0)
     assert not res.ok and "jump" in res.reason and res.max_jump_deg == pytest.approx(12.0)
+
+
+def _ds_then_swing(model, spacing_m: float, n_ds: int = 200, n_sw: int = 300):  # type: ignore[no-untyped-def]
+    """Double support with the right foot spacing_m ahead of the left, then a left swing to 0.05 m past the
+    right (right foot planted throughout); rows and support labels."""
+    u = np.linspace(0.0, 1.0, n_sw)
+    s = 3 * u**2 - 2 * u**3
+    n = n_ds + n_sw
+    right = np.column_stack([np.full(n, spacing_m), np.full(n, -0.0625), np.zeros(n)])
+    lx = np.r_[np.zeros(n_ds), (spacing_m + 0.05) * s]
+    lz = np.r_[np.zeros(n_ds), 0.02 * np.sin(np.pi * u)]
+    left = np.column_stack([lx, np.full(n, 0.0625), lz])
+    pel = np.column_stack([np.linspace(0.3 * spacing_m, spacing_m, n), np.zeros(n), np.full(n, 0.44)])
+    q = kin.legs_ik(model, left, right, pelvis_pos=pel)
+    return q, np.array(["double"] * n_ds + ["right"] * n_sw)
+
+
+def test_contact_transition_keeps_feet_spacing_in_double_support(model) -> None:  # type: ignore[no-untyped-def]
+    """With the support given, a splice between postures whose feet are spaced 60 and 20 mm apart keeps the
+    present 60 mm while both feet are down (no foot dragged), takes up the change in the swing, and ends on
+    the new rows; without it the spacing drifts during double support."""
+    rate = 1000.0
+    q_old, _ = _ds_then_swing(model, 0.06)
+    q_new, sup = _ds_then_swing(model, 0.02)
+    tq, _ = splice.transition(model, q_old[9], q_old[10], q_new[10:], rate, support=sup[10:], stance="r")
+    soles = kin.sole_poses(model, tq)
+    gap = soles["r"].pos[:, 0] - soles["l"].pos[:, 0]
+    ds = slice(0, 190)
+    np.testing.assert_allclose(gap[ds], 0.06, atol=1e-4)
+    np.testing.assert_allclose(tq[-1], q_new[-1], atol=1e-4)
+    # the swing foot lands where the new rows put it
+    end_new = kin.sole_poses(model, q_new[-1:])
+    np.testing.assert_allclose(soles["l"].pos[-1] - soles["r"].pos[-1], end_new["l"].pos[0] - end_new["r"].pos[0],
+                               atol=1e-4)
+    tq_free, _ = splice.transition(model, q_old[9], q_old[10], q_new[10:], rate)
+    s_free = kin.sole_poses(model, tq_free)
+    drift = np.ptp(s_free["r"].pos[ds, 0] - s_free["l"].pos[ds, 0])
+    assert drift > 0.01  # the old behaviour this replaces: the feet slide 10+ mm relative to each other

@@ -44,6 +44,9 @@ class FollowConfig:
     # PD law (PAPER 5.2)
     kp_per_s: float = param(0.2, unit="1/s", min=0.0, max=10.0, doc="K_P: target speed change per metre of error")
     kd: float = param(0.0, min=0.0, max=10.0, doc="K_D: target speed change per m/s of error rate")
+    error_estimate: str = param("cycle_mean", choices=("cycle_mean", "instant"),
+                                doc="e of the PD law: the mean following error over the cycle just walked "
+                                    "(cycle_mean) or its value at the decision's landing (instant)")
     step_length_exponent: float = param(0.5, min=-2.0, max=2.0,
                                         doc="l' = l_H (V'/V_H)^p; +1/2 per the PAPER.md note (printed: -1/2)")
     target_scale: str = param("robot", choices=("robot", "person"),
@@ -74,6 +77,14 @@ class FollowConfig:
                                     doc="a transition's multi-body ZMP stays this far inside the support polygon")
     max_jump_deg: float = param(10.0, unit="deg", min=0.0, max=180.0,
                                 doc="a splice whose postures differ more than this (any joint) is refused")
+    stop_halt: bool = param(True, doc="the stop may also halt in the present double support, feet apart, when "
+                                      "that stands the robot nearer the set distance than any deceleration")
+    stop_options: int = param(8, min=1, max=1000,
+                              doc="the person has stopped: library decelerations tried (nearest travel first)")
+    stop_qc_ratio: float = param(3.0, min=1.0, max=100.0,
+                                 doc="a stop splice may take a pair of Q_c up to this x the best pair's, for a "
+                                     "travel nearer the remaining distance")
+    stop_tries: int = param(3, min=1, max=100, doc="splice pairs checked per deceleration (nearest travel first)")
     stand_blend_s: float = param(1.0, unit="s", min=0.05, max=10.0,
                                  doc="quintic from the robot's standing pose onto the first sample's")
     # simulation (the rest comes from [verify]: step, solver, servo gains, contact model)

@@ -215,13 +215,22 @@ def with_sole_offsets(model: RobotModel, q: Array, off_pos: dict[str, Array], of
     return out, np.gradient(out, 1.0 / rate_hz, axis=0)
 
 
-def transition(model: RobotModel, q_prev: Array, q0: Array, q_new: Array, rate_hz: float) -> tuple[Array, Array]:
+def transition(model: RobotModel, q_prev: Array, q0: Array, q_new: Array, rate_hz: float, *,
+               support: NDArray[np.str_] | None = None, stance: str | None = None) -> tuple[Array, Array]:
     """Rows from the present posture ``q0`` (``q_prev`` one row earlier) onto the new rows ``q_new`` (n, 12).
 
     The soles' positions (base frame) start at the present ones with the present velocities and join the new
     sample's along a quintic offset (zero acceleration at both ends); their orientations join along a
     quintic-weighted rotation; the leg IK turns them into joint angles. So angles and velocities are
     continuous at both ends (PAPER.md 5.3) and the feet stay flat on the ground in between.
+
+    With ``support`` (n,) of ``q_new`` and the ``stance`` foot ("l"/"r": the one on the ground through the
+    rows' single support), the offsets respect the contacts: the stance foot's offset (= the pelvis moving
+    over it) decays over all n rows, and the other foot keeps the same offset as the stance foot while both
+    are on the ground; the difference between the two (the change of the feet's spacing) is taken up only
+    while that foot swings. Without it both feet's offsets decay independently, which in double support
+    drags a foot along the floor when the two samples' feet are spaced differently. When the rows hold no
+    swing of the other foot (a stop in the final double support) the spacing stays as it was.
 
     Raises:
         UnreachableError: a blended sole is out of the leg's reach.
@@ -237,6 +246,21 @@ def transition(model: RobotModel, q_prev: Array, q0: Array, q_new: Array, rate_h
         v_new = (new[k].pos[1] - new[k].pos[0]) * rate_hz if n > 1 else np.zeros(3)
         off_p[k] = quintic_offset(old[k].pos[1] - new[k].pos[0], v_old - v_new, n, rate_hz)[0]
         off_r[k] = np.outer(h0, _rotvec(old[k].rot[1] @ new[k].rot[0].T))
+    if support is not None and stance in ("l", "r") and n > 0:
+        sw = "l" if stance == "r" else "r"
+        sup = np.asarray(support).astype(str)
+        swing_label = "right" if sw == "l" else "left"   # the other foot is up while the stance foot alone supports
+        up = np.flatnonzero(sup == swing_label)
+        d_pos = old[sw].pos[1] - new[sw].pos[0] - (old[stance].pos[1] - new[stance].pos[0])
+        d_rot = _rotvec(old[sw].rot[1] @ new[sw].rot[0].T) - _rotvec(old[stance].rot[1] @ new[stance].rot[0].T)
+        g = np.ones(n)
+        if up.size:
+            a, b = int(up[0]), int(up[-1]) + 1
+            w = (np.arange(b - a) + 0.5) / (b - a)
+            g[a:b] = 1 - 10 * w**3 + 15 * w**4 - 6 * w**5
+            g[b:] = 0.0
+        off_p[sw] = off_p[stance] + np.outer(g, d_pos)
+        off_r[sw] = off_r[stance] + np.outer(g, d_rot)
     return with_sole_offsets(model, q_new, off_p, off_r, rate_hz)
 
 

@@ -281,6 +281,7 @@ def run_follow(
     person_body: dict[str, float] = dict(body or {})
     body_done = body is not None
     last_dec: tuple[float, float] | None = None
+    err_acc = [0.0, 0.0]   # sum of the following error over the log rows since the last decision, and their count
     final_end: float | None = None
     fell_reason: str | None = None
     j_p = 0
@@ -300,6 +301,13 @@ def run_follow(
         if cfg.target_scale == "robot" and leg and np.isfinite(leg) and leg > 0:
             return length * robot.legs["l"].leg_length_m / leg
         return length
+
+    def surge_offset(cur: splice.Track) -> float:
+        """Mean over the steady cycle of the base's position ahead of the straight line through its positions at
+        the cycle's two right landings [m] (the robot is that much further on, on average, than at a landing)."""
+        bx = cur.base_x[cur.cycle_start:cur.cycle_end + 1]
+        line = np.linspace(bx[0], bx[-1], len(bx))
+        return float(np.mean(bx - line))
 
     def warp_rows(cur: splice.Track, start: int, n: int, down: bool) -> tuple[Array, Array]:
         """n rows from cycle row ``start`` with the playback rate ramping 1 -> 0 (down) or 0 -> 1 (cosine):
@@ -331,7 +339,9 @@ def run_follow(
             i0, j0 = a0 + i, b0 + j
             try:
                 tq, tqd = splice.transition(robot, cur.cycle_q[i0 - 1], cur.cycle_q[i0],
-                                            new.cycle_q[j0:new.cycle_half], new.rate_hz)
+                                            new.cycle_q[j0:new.cycle_half], new.rate_hz,
+                                            support=new.support[new.cycle_start + j0:new.cycle_start
+                                                                + new.cycle_half], stance="r")
             except UnreachableError as exc:
                 last = str(exc)
                 continue
@@ -363,33 +373,87 @@ def run_follow(
         half_adv = float(cur.base_x[cur.cycle_start + cur.cycle_half] - cur.base_x[cur.cycle_start]) \
             if side == "r" else cur.cycle_advance_m - float(cur.base_x[cur.cycle_start + cur.cycle_half]
                                                               - cur.base_x[cur.cycle_start])
+        cs = cur.cycle_start
+        # the robot's own travel from the window's start to a splice row i of the window (none when holding)
+        lead_x = (cur.base_x[cs + win[0]:cs + win[1]] - cur.base_x[cs + win[0]]) if hold is None else np.zeros(1)
         options = []
         for tr in tracks.values():
             for a, b, s in tr.ds:
                 if s != side or tr.phase[a] not in ("steady", "decelerate") or a < tr.cycle_start:
                     continue
-                options.append((float(tr.base_x[-1] - tr.base_x[a]), tr, a, b))
+                # splicing anywhere in the two DS windows: travel from (the rest of the sample after b) to
+                # (after a, plus the robot's whole window)
+                near = float(tr.base_x[-1] - tr.base_x[b - 1])
+                far = float(tr.base_x[-1] - tr.base_x[a]) + float(lead_x[-1])
+                options.append((near, far, tr, a, b))
         if not options:
             return None
-        travel = np.array([o[0] for o in options])
-        now = float(np.min(np.abs(remaining - travel)))
-        later = float(np.min(np.abs(remaining - half_adv - travel)))
-        if later < now and remaining - half_adv > float(travel.min()) - 0.02:
+        near = np.array([o[0] for o in options])
+        far = np.array([o[1] for o in options])
+
+        def gap(x: float) -> Array:
+            return np.maximum.reduce([near - x, x - far, np.zeros(len(near))])
+
+        # or halt here: the playback slows to rest inside this double support (as the pause does) and the robot
+        # stands with its feet apart; the travel is the window's own, to the row where it comes to rest
+        halt: tuple[float, int, int, float] | None = None   # (|error|, ramp start row, ramp rows, travel)
+        if hold is not None:
+            halt = (abs(remaining), -1, 0, 0.0)
+            # resting in double support: it may also walk on a little inside the same window and halt again
+            h_i = hold[0]
+            w_end = next((b for a, b in cur.cycle_ds if a <= h_i < b), h_i + 1)
+            n_ramp = (min(int(cfg.pause_ramp_s / dt), w_end - h_i - 2) // 2) * 2
+            if cfg.stop_halt and n_ramp >= 20:
+                ks = np.arange(h_i + n_ramp // 2, w_end - n_ramp // 2, max(1, int(round(cfg.splice_step_s / dt))))
+                if ks.size:
+                    trav = cur.base_x[cs + ks + n_ramp // 2] - cur.base_x[cs + h_i]
+                    kb = int(np.argmin(np.abs(remaining - trav)))
+                    if abs(remaining - trav[kb]) < halt[0]:
+                        halt = (float(abs(remaining - trav[kb])), -2 - int(ks[kb]), n_ramp, float(trav[kb]))
+        elif cfg.stop_halt:
+            n_ramp = (min(int(cfg.pause_ramp_s / dt), win[1] - win[0] - 2) // 2) * 2
+            if n_ramp >= 20:
+                ks = np.arange(0, win[1] - win[0] - n_ramp, max(1, int(round(cfg.splice_step_s / dt))))
+                if ks.size:
+                    trav = cur.base_x[cs + win[0] + ks + n_ramp // 2] - cur.base_x[cs + win[0]]
+                    kb = int(np.argmin(np.abs(remaining - trav)))
+                    halt = (float(abs(remaining - trav[kb])), int(win[0] + ks[kb]), n_ramp, float(trav[kb]))
+        now, later = float(gap(remaining).min()), float(gap(remaining - half_adv).min())
+        if halt is not None:
+            now = min(now, halt[0])
+        if later < now and remaining - half_adv > float(near.min()) - 0.02:
             return None
-        order = np.argsort(np.abs(remaining - travel))
+        order = np.lexsort((np.abs(remaining - 0.5 * (near + far)), gap(remaining)))
         step = max(1, int(round(cfg.splice_step_s / dt)))
         best: tuple[float, Array, Array, str, float, splice.TransitionCheck] | None = None
-        for k in order[:8]:
-            _trv, tr, a, b = options[int(k)]
+        for k in order[:cfg.stop_options]:
+            _n, _f, tr, a, b = options[int(k)]
             nxt = [d for d in tr.ds if d[0] > a]
             end = nxt[0][0] if nxt else len(tr.q)
-            cands = splice.find_splice(cur.cycle_q[win[0]:win[1]], tr.q[a:b], weights=w_qc, joint_range=jrange,
-                                       normalise=scfg.qc_normalise, step=step, top=2)
-            for i, j, _qc in cands:
+            q_old = cur.cycle_q[win[0]:win[1]] if hold is None else hold[1][None, :]
+            pairs = splice.find_splice(q_old, tr.q[a:b], weights=w_qc, joint_range=jrange,
+                                       normalise=scfg.qc_normalise, step=step, top=10**9)
+            # the stop trades some posture match (Q_c) for where the robot stands: among the pairs within
+            # stop_qc_ratio x the best Q_c (each old row with its best new row), those whose predicted
+            # travel is nearest the remaining distance are tried first
+            qc_max = pairs[0][2] * cfg.stop_qc_ratio + 1e-9
+            seen_i: set[int] = set()
+            cands = []
+            for i, j, qc in pairs:
+                if qc > qc_max:
+                    break
+                if i in seen_i:
+                    continue
+                seen_i.add(i)
+                cands.append((abs(remaining - float(lead_x[min(i, len(lead_x) - 1)])
+                                  - float(tr.base_x[-1] - tr.base_x[a + j])), i, j))
+            cands.sort()
+            for _err, i, j in cands[:cfg.stop_tries]:
                 i0, j0 = win[0] + i, a + j
                 q_prev, q_0 = (hold[1], hold[1]) if hold is not None else (cur.cycle_q[i0 - 1], cur.cycle_q[i0])
                 try:
-                    tq, tqd = splice.transition(robot, q_prev, q_0, tr.q[j0:end], tr.rate_hz)
+                    tq, tqd = splice.transition(robot, q_prev, q_0, tr.q[j0:end], tr.rate_hz,
+                                                support=tr.support[j0:end], stance=side)
                 except UnreachableError:
                     continue
                 chk = splice.check_transition(robot, tq, tqd, tr.support[j0:end], q_0 - tr.q[j0],
@@ -403,14 +467,32 @@ def run_follow(
                 q_rows = np.concatenate([lead_q, tq, tr.q[end:]])
                 qd_rows = np.concatenate([lead_qd, tqd, tr.qd[end:]])
                 # predicted travel: odometry of exactly these rows (the transition's own travel included)
-                sup = np.concatenate([cur.support[cur.cycle_start + win[0]:cur.cycle_start + i0]
+                sup = np.concatenate([cur.support[cs + win[0]:cs + i0]
                                       if hold is None else np.array([], dtype=str), tr.support[j0:]])
                 pred = float(splice.odometry(robot, q_rows, sup)[-1]) if len(sup) == len(q_rows) else \
                     float(tr.base_x[-1] - tr.base_x[j0])
                 cost = abs(remaining - pred)
                 if best is None or cost < best[0]:
                     best = (cost, q_rows, qd_rows, tr.sample_id, pred, chk)
-                break
+        if halt is not None and (best is None or halt[0] <= best[0]):
+            _e, k0, n_ramp, trav_h = halt
+            if k0 == -1:
+                q_rows, qd_rows = hold[1][None, :].copy(), np.zeros((1, len(hold[1])))  # type: ignore[index]
+            elif k0 <= -2:  # from rest: ramp up, walk to row k, ramp down
+                assert hold is not None
+                k = -2 - k0
+                uq, uqd = warp_rows(cur, hold[0], n_ramp, down=False)
+                dq, dqd = warp_rows(cur, k, n_ramp, down=True)
+                mid = slice(hold[0] + n_ramp // 2, k)
+                q_rows = np.concatenate([uq, cur.cycle_q[mid], dq])
+                qd_rows = np.concatenate([uqd, cur.cycle_qd[mid], dqd])
+            else:
+                rq, rqd = warp_rows(cur, k0, n_ramp, down=True)
+                q_rows = np.concatenate([cur.cycle_q[win[0]:k0], rq])
+                qd_rows = np.concatenate([cur.cycle_qd[win[0]:k0], rqd])
+            event(t, f"stop: halt in double support with {cur.sample_id} (predicted travel {trav_h * 1000:.0f} mm "
+                     f"of {remaining * 1000:.0f} mm remaining)")
+            return q_rows, qd_rows, cur.sample_id
         if best is None:
             return None
         _c, q_rows, qd_rows, sid, pred, chk = best
@@ -472,7 +554,10 @@ def run_follow(
                         mode = "walk"
                         follow_start = t
                         if cfg.distance_mode == "at_start":
-                            d_ref = online.position_m - robot_x
+                            # the distance now, at a right landing, less the robot base's mean lead over its
+                            # cycle from where it is at the landing (it surges in double support): so the
+                            # error's mean over the coming cycle starts at 0, not its value at this phase
+                            d_ref = online.position_m - robot_x - surge_offset(current)
                         event(t, f"following starts (set distance {d_ref * 1000:.0f} mm)")
                     planned = False
                     win0 = current.cycle_ds[0] if boundary == "r" else current.cycle_ds[1]
@@ -499,6 +584,12 @@ def run_follow(
                             planned = True
                     if not planned and boundary == "r" and stop_time is None:
                         e = error_now(t)
+                        if cfg.error_estimate == "cycle_mean" and err_acc[1] > 0:
+                            # the base surges in double support and idles in single support (+-20-40 mm within
+                            # a slow cycle): the error at one landing carries that phase; its mean over the
+                            # cycle just walked does not
+                            e = err_acc[0] / err_acc[1]
+                        err_acc[0] = err_acc[1] = 0.0
                         edot = 0.0 if last_dec is None else (e - last_dec[1]) / max(t - last_dec[0], dt)
                         last_dec = (t, e)
                         step_p = online.last_step
@@ -574,6 +665,9 @@ def run_follow(
                 elif sim.other_contact():
                     fell_reason = "a link other than a foot touched the ground"
                 err = error_now(t) if mode in ("walk", "paused", "final") else float("nan")
+                if mode == "walk" and err == err:
+                    err_acc[0] += err
+                    err_acc[1] += 1.0
                 log_rows.append((t, online.position_m, robot_x, err * 1000.0,
                                  current.sample_id if current is not None else "", "; ".join(pending_events)))
                 log_pose.append(np.concatenate([pos[1:3], sim.joints()[0]]))
