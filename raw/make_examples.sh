@@ -23,7 +23,7 @@ synth -o raw/p190_v022.csv.gz --height-m 1.90 --speed-mps 0.22 --rate-hz 120 --s
 synth -o raw/p172_v028.csv.gz --height-m 1.72 --speed-mps 0.28 --rate-hz 120 --seed 7 --occlusion high
 synth -o raw/p185_v018.csv.gz --height-m 1.85 --speed-mps 0.18 --rate-hz 120 --seed 10 --occlusion low
 synth -o raw/p176_v032.csv.gz --height-m 1.76 --speed-mps 0.32 --rate-hz 120 --seed 11 --occlusion medium --first-swing l
-# filling the speed gaps the follow trials walk through (robot speeds 0.021-0.173 m/s; the paper's 0.024-0.028 m/s
+# filling the speed gaps the follow trials walk through (robot speeds 0.021-0.202 m/s; the paper's 0.024-0.028 m/s
 # needed samples within ~10 %: with the nearest 0.018 and 0.032 m/s the robot alternated and ran 50-70 mm off).
 # Seeds/heights chosen among candidates that pass verify: p166_v060, p171_v100, p179_v068, p181_v048 and
 # p167_v062 (same command style) put the CoP on a foot edge at a lift-off of an accelerating step (README).
@@ -37,6 +37,8 @@ synth -o raw/p174_v053.csv.gz --height-m 1.74 --speed-mps 0.053 --rate-hz 120 --
 synth -o raw/p172_v085.csv.gz --height-m 1.72 --speed-mps 0.085 --rate-hz 120 --seed 32 --occlusion low --first-swing l
 synth -o raw/p169_v105.csv.gz --height-m 1.69 --speed-mps 0.105 --rate-hz 120 --seed 43 --occlusion low
 synth -o raw/p186_v150.csv.gz --height-m 1.86 --speed-mps 0.150 --rate-hz 120 --seed 29 --occlusion low
+synth -o raw/p166_v027.csv.gz --height-m 1.66 --speed-mps 0.27 --rate-hz 120 --seed 46 --occlusion low --first-swing l
+synth -o raw/p178_v030.csv.gz --height-m 1.78 --speed-mps 0.30 --rate-hz 120 --seed 45 --occlusion low
 synth -o raw/p169_v250.csv.gz --height-m 1.69 --speed-mps 0.250 --rate-hz 120 --seed 30 --occlusion low --first-swing l
 # normal walking
 synth -o raw/p180_v110.csv.gz --height-m 1.80 --speed-mps 1.10 --rate-hz 240 --seed 8 --occlusion low
