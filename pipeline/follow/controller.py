@@ -77,6 +77,9 @@ class FollowConfig:
                                     doc="a transition's multi-body ZMP stays this far inside the support polygon")
     max_jump_deg: float = param(10.0, unit="deg", min=0.0, max=180.0,
                                 doc="a splice whose postures differ more than this (any joint) is refused")
+    switch_fallbacks: int = param(4, min=0, max=100,
+                                  doc="a refused switch tries up to this many samples between the current speed "
+                                      "and the target (nearest the target first)")
     stop_halt: bool = param(True, doc="the stop may also halt in the present double support, feet apart, when "
                                       "that stands the robot nearer the set distance than any deceleration")
     stop_options: int = param(8, min=1, max=1000,

@@ -607,12 +607,21 @@ def run_follow(
                             pending_events.append("saturated")
                         rows = None
                         if dec.switch and dec.chosen_id != current.sample_id:
-                            rows = switch_rows(current, tracks[dec.chosen_id], t)
-                            if rows is not None:
-                                event(t, f"switch {current.sample_id} -> {dec.chosen_id}")
-                                current = tracks[dec.chosen_id]
-                                plan.append(*rows)
-                                planned = True
+                            # the chosen sample, then (if its transition is refused) the samples between the
+                            # current one's speed and the target, nearest the target first: a step towards it
+                            v_cur, v_tgt = current.speed_mps, dec.target_speed_mps
+                            between = sorted((k for k, tr in tracks.items() if k not in (dec.chosen_id, current.sample_id)
+                                              and abs(tr.speed_mps - v_tgt) < abs(v_cur - v_tgt)
+                                              and (tr.speed_mps - v_cur) * (v_tgt - v_cur) > 0),
+                                             key=lambda k: (abs(tracks[k].speed_mps - v_tgt), k))
+                            for cand in [dec.chosen_id, *between[:cfg.switch_fallbacks]]:
+                                rows = switch_rows(current, tracks[cand], t)
+                                if rows is not None:
+                                    event(t, f"switch {current.sample_id} -> {cand}")
+                                    current = tracks[cand]
+                                    plan.append(*rows)
+                                    planned = True
+                                    break
                         if not planned:
                             plan.append(current.cycle_q[:current.cycle_half], current.cycle_qd[:current.cycle_half])
                         boundary = "l"
