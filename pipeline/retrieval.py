@@ -28,6 +28,8 @@ it costs more than the query.
 
 from __future__ import annotations
 
+import bisect
+import heapq
 import math
 import weakref
 from collections.abc import Mapping, Sequence
@@ -54,6 +56,11 @@ _KEY_LO, _KEY_HI = -0.25, 0.75
 _MAX_CHUNKS = 64
 # ranked in plain Python up to this many rows (numpy's per-call cost dominates below)
 _PYTHON_RANK_ROWS = 64
+# up to this many rows the whole table is scored in plain Python (a few hundred float operations cost less
+# than numpy's per-call overhead)
+_PY_FULL_ROWS = 48
+# a speed window of up to this many rows is filtered by a step-length mask, a longer one by searchsorted
+_MASK_ROWS = 4096
 
 
 class TargetLike(Protocol):
@@ -122,7 +129,6 @@ class RetrievalIndex:
         # an odd row's S_ret is at most the sum of the weights of its usable terms
         self._odd_best = float((self._w[:, 0] @ ok[:, self._odd]).max()) if self._odd.size else -math.inf
         self.features = {k: _column(frame, k) for k in similarity.BODY_FEATURES if k in frame.columns}
-        self._feature_lists = {k: v.tolist() for k, v in self.features.items()}
         self.ids: NDArray[np.object_] = (frame["sample_id"].to_numpy(dtype=object) if "sample_id" in frame.columns
                                          else np.arange(n).astype(str).astype(object))
         self._arange = np.arange(n, dtype=np.int64)
@@ -141,11 +147,18 @@ class RetrievalIndex:
         self._chunk_vmin = np.ascontiguousarray(v_by[::chunk])
         self._chunk_vmax = np.ascontiguousarray(v_by[np.minimum(np.arange(1, n_chunks + 1) * chunk, ng) - 1])
         self._chunk_ids = np.arange(n_chunks, dtype=np.float64)
+        # plain lists for bisect: a query looks up a few values, where numpy's per-call cost dominates
+        self._vmin_list = self._chunk_vmin.tolist()
+        self._vmax_list = self._chunk_vmax.tolist()
         lp = self._xp[0]
         self._lmin = float(lp.min()) if ng else 0.0
         span = float(lp.max()) - self._lmin if ng else 0.0
         self._lscale = 0.5 / span if span > 0 else 0.0  # 0: every key is its chunk (no step-length bound)
-        self._key = cid.astype(np.float64) + (lp - self._lmin) * self._lscale
+        self._frac = (lp - self._lmin) * self._lscale  # in [0, 0.5], non-decreasing inside a chunk
+        self._key = cid.astype(np.float64) + self._frac
+        # a small table is ranked in plain Python: (l, T, V) per row, None for an unusable value
+        self._py_rows = ([tuple(float(v) if ok[i, r] else None for i, v in enumerate(x[:, r])) for r in range(n)]
+                         if n <= _PY_FULL_ROWS else None)
 
     # ------------------------------------------------------------------------------------ scoring
     def _score_x(self, x: NDArray[np.float64], tcol: NDArray[np.float64],
@@ -153,20 +166,26 @@ class RetrievalIndex:
         """S_ret of the rows of ``x`` (3, m): the operations of ``similarity.s_ret`` in its order.
 
         ``1 / (1 + |x - x'| / x)`` per term (in place: one buffer), times its weight, then
-        ``(a1 t1 + a2 t2) + a3 t3``; ``ok`` (3, m) marks the usable values (None: all are).
+        ``(a1 t1 + a2 t2) + a3 t3``; ``ok`` (3, m) marks the usable values (None: all are). Equality with
+        ``similarity.s_ret``, value for value, is what tests/test_retrieval.py checks.
         """
         d = x - tcol
-        with np.errstate(divide="ignore", invalid="ignore"):  # only an unusable value divides by 0
+        if ok is None:  # every value finite and > 0: no division by zero, no warning to silence
             np.abs(d, out=d)
             np.divide(d, x, out=d)
             d += 1.0
             np.divide(1.0, d, out=d)
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                np.abs(d, out=d)
+                np.divide(d, x, out=d)
+                d += 1.0
+                np.divide(1.0, d, out=d)
         if ok is not None:
             d = np.where(ok, d, 0.0)
         d *= self._w
-        out = d[0] + d[1]
-        out += d[2]
-        return out
+        # (a1 t1 + a2 t2) + a3 t3: a reduction over the 3 rows adds them in order, as s_ret does
+        return np.add.reduce(d, axis=0)
 
     def scores(self, target: TargetLike) -> NDArray[np.float64]:
         """(N,) S_ret of every row to ``target`` (equal to ``similarity.s_ret`` over the frame)."""
@@ -225,24 +244,43 @@ class RetrievalIndex:
         Raises:
             ValueError: a target parameter not > 0, or a body feature the index lacks or not > 0.
         """
-        tcol = _target_col(target)
+        tp = _target_params(target)
+        tcol = np.array([[tp[0]], [tp[1]], [tp[2]]])
         body = self._body_target(target)
         kk = self.n if k is None else min(int(k), self.n)
         if kk <= 0:
             e = np.zeros(0)
             return Ranking(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=object), e, e)
-        rows, s = self._candidates(tcol, kk)
+        if self._py_rows is not None:
+            return self._rank_few(list(range(self.n)), self._score_py(tp), kk, body)
+        rows, s = self._candidates(tcol, kk, tp)
         return self._rank(rows, s, kk, body)
 
-    def _candidates(self, tcol: NDArray[np.float64], k: int) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    def _score_py(self, tp: tuple[float, float, float]) -> list[float]:
+        """S_ret of every row in Python floats: the operations (and IEEE results) of ``similarity.s_ret``."""
+        a1, a2, a3 = self.weights
+        l, t, v = tp
+        out = []
+        for x1, x2, x3 in self._py_rows:  # type: ignore[union-attr]
+            t1 = 1.0 / (1.0 + abs(x1 - l) / x1) if x1 is not None else 0.0
+            t2 = 1.0 / (1.0 + abs(x2 - t) / x2) if x2 is not None else 0.0
+            t3 = 1.0 / (1.0 + abs(x3 - v) / x3) if x3 is not None else 0.0
+            out.append(a1 * t1 + a2 * t2 + a3 * t3)
+        return out
+
+    def _candidates(self, tcol: NDArray[np.float64], k: int,
+                    tp: tuple[float, float, float] | None = None) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
         """Row positions and their S_ret: a superset of the rows that can reach the first k positions."""
+        if tp is None:
+            tp = (float(tcol[0, 0]), float(tcol[1, 0]), float(tcol[2, 0]))
         ng = self._perm.size
         if ng < _FULL_BELOW_ROWS or 4 * max(k, _SEED_ROWS) >= ng:
             return self._all(tcol)
         a1, a2, a3 = self.weights
-        l, v = float(tcol[0, 0]), float(tcol[2, 0])
+        l, v = tp[0], tp[2]
+        n_chunks = len(self._vmin_list)
         # seed: the rows of the chunk holding the target speed whose step length is nearest the target's
-        j = min(max(int(self._chunk_vmin.searchsorted(v, side="right")) - 1, 0), self._chunk_ids.size - 1)
+        j = min(max(bisect.bisect_right(self._vmin_list, v) - 1, 0), n_chunks - 1)
         p = int(self._key.searchsorted(j + (l - self._lmin) * self._lscale))
         m = max(_SEED_ROWS, 2 * k)
         lo = min(max(p - m // 2, 0), ng - m)
@@ -252,9 +290,8 @@ class RetrievalIndex:
         tau3 = (thr - a1 - a2) / a3
         if tau3 <= 0.0:
             return self._all(tcol)
-        c0 = int(self._chunk_vmax.searchsorted(tau3 * v, side="left"))
-        c1 = (int(self._chunk_vmin.searchsorted(tau3 * v / (2.0 * tau3 - 1.0), side="right")) if tau3 > 0.5
-              else self._chunk_ids.size)
+        c0 = bisect.bisect_left(self._vmax_list, tau3 * v)
+        c1 = bisect.bisect_right(self._vmin_list, tau3 * v / (2.0 * tau3 - 1.0)) if tau3 > 0.5 else n_chunks
         if c1 - c0 > _MAX_CHUNKS:
             return self._all(tcol)
         # in every such chunk, the step lengths that can give t1 >= tau1 (t2, t3 <= 1): key bounds
@@ -265,15 +302,20 @@ class RetrievalIndex:
                     if tau1 > 0.5 else _KEY_HI)
         else:
             k_lo, k_hi = _KEY_LO, _KEY_HI
-        bounds = self._key.searchsorted(self._chunk_ids[c0:c1, None] + (k_lo, k_hi)).tolist()
-        if sum(hi - lo for lo, hi in bounds) * 4 >= ng:
-            return self._all(tcol)
-        if not bounds:  # cannot happen (the seed's best rows are inside the bounds); stay exact regardless
-            return self._all(tcol)
-        if len(bounds) == 1:
-            lo, hi = bounds[0]
-            rows, xs = self._perm[lo:hi], self._xp[:, lo:hi]
+        a, b = c0 * self._chunk, min(c1 * self._chunk, ng)
+        if b - a <= _MASK_ROWS:
+            # the rows of those chunks whose step-length key lies in [k_lo, k_hi]
+            # |frac - centre| <= half-width, the half-width widened by 1e-12 (key rounding is ~1e-17; the
+            # S_ret margin already widened the window by ~1e-9 in these units)
+            centre, half = 0.5 * (k_lo + k_hi), 0.5 * (k_hi - k_lo) + 1e-12
+            sel = (np.abs(self._frac[a:b] - centre) <= half).nonzero()[0]
+            if 4 * sel.size >= ng:
+                return self._all(tcol)
+            rows, xs = self._perm[a:b][sel], self._xp[:, a:b][:, sel]
         else:
+            bounds = self._key.searchsorted(self._chunk_ids[c0:c1, None] + (k_lo, k_hi)).tolist()
+            if not bounds or sum(hi - lo for lo, hi in bounds) * 4 >= ng:
+                return self._all(tcol)
             rows = np.concatenate([self._perm[lo:hi] for lo, hi in bounds])
             xs = np.concatenate([self._xp[:, lo:hi] for lo, hi in bounds], axis=1)
         s = self._score_x(xs, tcol)
@@ -294,7 +336,7 @@ class RetrievalIndex:
             keep = np.flatnonzero(s >= kth - tol)
             rows, s = rows[keep], s[keep]
         if rows.size <= _PYTHON_RANK_ROWS:
-            return self._rank_few(rows.tolist(), s.tolist(), k, body)
+            return self._rank_few(rows.tolist(), s.tolist(), k, body, filtered=True, rows_np=rows)
         # the full ranking sorts -S_ret stably over row positions: order by (-S_ret, row)
         order = np.lexsort((rows, -s))
         rows, s = rows[order], s[order]
@@ -317,48 +359,73 @@ class RetrievalIndex:
         pos = rows[pick]
         return Ranking(pos, self.ids[pos], s[pick], key[pick])
 
-    def _rank_few(self, rows: list[int], s: list[float], k: int, body: Sequence[tuple[str, float]]) -> Ranking:
-        """:meth:`_rank` for a few rows in plain Python floats (IEEE doubles: the same values as numpy)."""
+    def _rank_few(self, rows: list[int], s: list[float], k: int, body: Sequence[tuple[str, float]], *,
+                  filtered: bool = False, rows_np: NDArray[np.int64] | None = None) -> Ranking:
+        """:meth:`_rank` for a few rows in plain Python floats (IEEE doubles: the values numpy gives).
+
+        ``filtered``: the rows are already those scoring >= the k-th best - tol.
+        """
         tol = self.tie_tolerance
-        order = sorted(zip([-x for x in s], rows, strict=True))  # by (-S_ret, row)
+        if len(s) > k and not filtered:
+            kth = heapq.nlargest(k, s)[-1]
+            floor0 = kth - tol
+            pairs = [(-x, r) for x, r in zip(s, rows, strict=True) if x >= floor0]
+        else:
+            pairs = [(-x, r) for x, r in zip(s, rows, strict=True)]
+        # the distances, as _distance computes them (for the rows that can be returned), before sorting
+        dist_of = dict(zip(rows, self._distance_list(body, rows, rows_np), strict=True)) if body else None
+        pairs.sort()  # by (-S_ret, row): the full ranking's stable sort; rows are unique
+        dist = [dist_of[r] for _, r in pairs] if dist_of is not None else [0.0] * len(pairs)
         out: list[tuple[float, int, float]] = []  # (distance, row, -S_ret)
-        start, n = 0, len(order)
-        while len(out) < k and start < n:
-            floor = -(-order[start][0] - tol)  # a group: -S_ret <= -(anchor - tol)
+        start, n = 0, len(pairs)
+        while start < k and start < n:
+            floor = -(-pairs[start][0] - tol)  # the group: -S_ret <= -(anchor - tol), rank_with_ties' test
             end = start + 1
-            while end < n and order[end][0] <= floor:
+            while end < n and pairs[end][0] <= floor:
                 end += 1
-            grp = [(self._distance_one(body, r), r, ns) for ns, r in order[start:end]]
-            if len(grp) > 1:
-                grp.sort()  # by (distance, row)
-            out.extend(grp)
+            if end - start == 1:
+                out.append((dist[start], pairs[start][1], pairs[start][0]))
+            else:  # within a group by (distance, row)
+                out.extend(sorted((dist[i], pairs[i][1], pairs[i][0]) for i in range(start, end)))
             start = end
-        out = out[:k]
-        pos = np.array([g[1] for g in out], dtype=np.int64)
-        return Ranking(pos, self.ids[pos], -np.array([g[2] for g in out], dtype=np.float64),
-                       np.array([g[0] for g in out], dtype=np.float64))
+        arr = np.array(out[:k], dtype=np.float64).reshape(-1, 3)  # rows < 2^53: exact as floats
+        pos = arr[:, 1].astype(np.int64)
+        return Ranking(pos, self.ids[pos], -arr[:, 2], arr[:, 0])
 
-    def _distance_one(self, body: Sequence[tuple[str, float]], row: int) -> float:
-        """:meth:`_distance` of one row in Python floats (the same operations, the same value)."""
+    def _distance_list(self, body: Sequence[tuple[str, float]], rows: list[int],
+                       rows_np: NDArray[np.int64] | None = None) -> list[float]:
+        """:meth:`_distance` of a few rows in Python floats: the same operations, the same values."""
         if not body:
-            return 0.0
-        acc = 0.0  # 0 + r0^2 = r0^2 exactly
+            return [0.0] * len(rows)
+        idx = np.array(rows, dtype=np.int64) if rows_np is None else rows_np
+        acc = [0.0] * len(rows)  # 0 + r0^2 = r0^2 exactly
         for name, t in body:
-            r = (self._feature_lists[name][row] - t) / t
-            acc += r * r
-        d = math.sqrt(acc / len(body))  # nan stays nan
-        return d if math.isfinite(d) else math.inf
+            vals = self.features[name][idx].tolist()
+            for i, f in enumerate(vals):
+                r = (f - t) / t
+                acc[i] += r * r
+        inv = len(body)
+        out = []
+        for a in acc:
+            d = math.sqrt(a / inv)  # nan stays nan
+            out.append(d if math.isfinite(d) else math.inf)
+        return out
 
 
-def _target_col(target: TargetLike) -> NDArray[np.float64]:
-    """(3, 1) target (l', T', V'), checked positive and finite."""
+def _target_params(target: TargetLike) -> tuple[float, float, float]:
+    """(l', T', V') of the target, checked positive and finite."""
     out = []
     for name in PARAM_COLUMNS:
         v = float(getattr(target, name))
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"target {name} must be a positive number, found {v!r}")
         out.append(v)
-    return np.array(out, dtype=np.float64).reshape(3, 1)
+    return out[0], out[1], out[2]
+
+
+def _target_col(target: TargetLike) -> NDArray[np.float64]:
+    """(3, 1) target (l', T', V'), checked positive and finite."""
+    return np.array(_target_params(target)).reshape(3, 1)
 
 
 # --------------------------------------------------------------------------------------------- cache
