@@ -10,7 +10,7 @@ Modes (any combination; the default is --speed):
                gain alone) and (c) the current ``simulate`` at the configured ``[verify]`` settings. Per setting:
                simulated s / wall s (one process = one core) and simulated s / CPU s, and the ratio to (a);
                plus the bare PyBullet step cost.
---sweep [N..]  Every processed/samples/*.parquet, whole, at both frictions, per solver iteration count
+--sweep [N..]  Every processed/samples/*.parquet (or --samples-dir), whole, at both frictions, per solver iteration count
                (default 10 15 20 30 50): max / RMS tracking error [deg], smallest CoP margin [mm], largest
                slip [mm], verdict, speed. The table behind ``[verify] solver_iterations``.
 --determinism  One sample verified twice through the CLI (``walklib verify``): the two JSON files must be
@@ -45,7 +45,7 @@ import pandas as pd  # noqa: E402
 
 from pipeline import verify  # noqa: E402
 from pipeline.config import load_section  # noqa: E402
-from pipeline.io.artifacts import read_parquet  # noqa: E402
+from pipeline.io.artifacts import read_parquet, sha256_file  # noqa: E402
 from pipeline.robot.model import RobotModel, load_robot  # noqa: E402
 
 BASELINE_REV = "b31b7bd"  # the last pipeline/verify.py before issue 8's loop changes
@@ -150,10 +150,15 @@ def speed(robot: RobotModel, cfg: verify.VerifyConfig, samples: dict[str, pd.Dat
     return {"rows": rows, "per_setting": per, "summary": summary}
 
 
-def sweep(robot: RobotModel, cfg: verify.VerifyConfig, iterations: list[int]) -> dict[str, Any]:
-    files = sorted((ROOT / "processed" / "samples").glob("*.parquet"))
+def sweep(robot: RobotModel, cfg: verify.VerifyConfig, iterations: list[int], samples_dir: Path,
+          previous: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The sweep's rows (and the previous run's rows of other iteration counts on the same samples) and table."""
+    files = sorted(samples_dir.glob("*.parquet"))
     frames = {p.stem: read_parquet(p)[0] for p in files}
-    rows = []
+    shas = {p.stem: sha256_file(p) for p in files}
+    # the previous run's rows count only for the very same sample files
+    rows = [r for r in (previous or {}).get("rows", [])
+            if r["iterations"] not in iterations and shas.get(r["sample"]) == r.get("sample_sha256")]
     load0 = os.getloadavg()
     print(f"{'iter':>4s} {'sample':12s} {'f':>4s} {'max deg':>8s} {'rms deg':>8s} {'margin mm':>9s} {'slip mm':>8s} "
           f"{'x cpu':>6s}  verdict")
@@ -163,7 +168,8 @@ def sweep(robot: RobotModel, cfg: verify.VerifyConfig, iterations: list[int]) ->
             for f in c.frictions:
                 r, wall, cpu = timed(verify.simulate, frame, robot, c, friction=f)
                 sim = r["simulated_s"] + c.settle_s
-                row = {"iterations": it, "sample": name, "friction": f, "passed": r["passed"], "reason": r["reason"],
+                row = {"iterations": it, "sample": name, "sample_sha256": shas[name], "friction": f,
+                       "passed": r["passed"], "reason": r["reason"],
                        "simulated_s": sim, "wall_s": wall, "cpu_s": cpu, **{k: r[k] for k in (
                            "max_tracking_error_deg", "rms_tracking_error_deg", "min_cop_margin_mm", "max_foot_slip_mm",
                            "max_trunk_tilt_deg", "final_position_error_mm", "cop_zmp_rms_mm")}}
@@ -172,7 +178,7 @@ def sweep(robot: RobotModel, cfg: verify.VerifyConfig, iterations: list[int]) ->
                       f"{row['min_cop_margin_mm']:9.2f} {row['max_foot_slip_mm']:8.3f} {sim / cpu:6.2f}  {r['reason'][:50]}",
                       flush=True)
     table = []
-    for it in iterations:
+    for it in sorted({r["iterations"] for r in rows}):
         sel = [r for r in rows if r["iterations"] == it]
         table.append({
             "iterations": it, "samples": len({r["sample"] for r in sel}),
@@ -191,7 +197,8 @@ def sweep(robot: RobotModel, cfg: verify.VerifyConfig, iterations: list[int]) ->
         print(f"{t['iterations']:4d} {t['passed_samples']:>3d}/{t['samples']:<3d} {t['max_tracking_error_deg']:8.4f} "
               f"{t['paper_speed_max_tracking_error_deg']:9.4f} {t['max_rms_tracking_error_deg']:8.4f} "
               f"{t['min_cop_margin_mm']:9.2f} {t['max_foot_slip_mm']:8.3f} {t['per_cpu_s']:6.2f} {t['per_core']:6.2f}")
-    return {"rows": rows, "table": table, "load_average_start": load0, "load_average_end": os.getloadavg()}
+    return {"rows": rows, "table": table, "samples_dir": str(samples_dir), "sample_sha256": shas,
+            "load_average_start": load0, "load_average_end": os.getloadavg()}
 
 
 def determinism(sample: Path) -> dict[str, Any]:
@@ -214,6 +221,8 @@ def main() -> int:
     ap.add_argument("--sweep", type=int, nargs="*", default=None, help="solver iteration counts (default 10 15 20 30 50)")
     ap.add_argument("--determinism", action="store_true")
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per speed sample [s]")
+    ap.add_argument("--samples-dir", type=Path, default=ROOT / "processed" / "samples",
+                    help="the sweep's samples (a copy keeps them fixed while a build rewrites processed/)")
     args = ap.parse_args()
     if not (args.speed or args.sweep is not None or args.determinism):
         args.speed = True
@@ -226,7 +235,7 @@ def main() -> int:
         data["speed"] = speed(robot, cfg, samples, args.duration)
         data["summary"] = data["speed"]["summary"]
     if args.sweep is not None:
-        data["sweep"] = sweep(robot, cfg, args.sweep or [10, 15, 20, 30, 50])
+        data["sweep"] = sweep(robot, cfg, args.sweep or [10, 15, 20, 30, 50], args.samples_dir, data.get("sweep"))
     if args.determinism:
         data["determinism"] = determinism(ROOT / "processed" / "samples" / "p172_v028.parquet")
     if "summary" in data:
