@@ -53,7 +53,8 @@ class VerifyConfig:
 
     # simulation
     time_step_s: float = param(0.001, unit="s", min=1e-5, max=0.001, doc="physics step (1 ms or finer)")
-    solver_iterations: int = param(50, min=1, max=1000, doc="PyBullet constraint solver iterations")
+    solver_iterations: int = param(30, min=1, max=1000,
+                                   doc="PyBullet constraint solver iterations (bench_verify.py --sweep: 30 passes every library sample)")
     record_rate_hz: float = param(200.0, unit="Hz", min=1.0, max=10000.0, doc="rate states are read at")
     cop_trace_rate_hz: float = param(50.0, unit="Hz", min=0.0, max=1000.0,
                                      doc="rate of the CoP trace kept in the JSON for plots (0 = none)")
