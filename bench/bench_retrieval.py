@@ -146,10 +146,12 @@ def main() -> int:
             order, score, dist = old_ranking(cols, targets[i], w, tol, k)
             exact += int(np.array_equal(got.positions, order) and np.array_equal(got.s_ret, score)
                          and np.array_equal(got.body_distance, dist))
-        # pandas sums w_i / (1 + d_i) in another order than s_ret: the same best value to rounding
+        # pandas' best S_ret (w_i / (1 + d_i): the same value to rounding) is the table's best; query's first row
+        # is the tie-break's pick among the rows within the tolerance of it
         best_agree = all(
-            abs(ri.query(targets[i], 1).s_ret[0] - pandas_ranking(df, targets[i].step_length_m, targets[i].period_s,
-                                                                  targets[i].speed_mps, w, 1)["s_ret"].iloc[0]) < 1e-12
+            abs(ri.scores(targets[i]).max() - pandas_ranking(df, targets[i].step_length_m, targets[i].period_s,
+                                                             targets[i].speed_mps, w, 1)["s_ret"].iloc[0]) < 1e-12
+            and ri.scores(targets[i]).max() - ri.query(targets[i], 1).s_ret[0] <= tol
             for i in range(10))
         q_us = _time(lambda i: ri.query(targets[i], k), reps)
         library.query(df, targets[0], weights=w, tie_tolerance=tol, top_k=k)  # builds the cached index

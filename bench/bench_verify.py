@@ -18,8 +18,8 @@ Modes (any combination; the default is --speed):
 
     .venv/bin/python bench/bench_verify.py [--speed] [--sweep [10 15 20 30 50]] [--determinism]
 
-Writes bench/out/verify.json (keeps the other modes' last figures); ``bench/run_all.py`` merges it into
-bench/results.json as section ``verify``. The machine's other load changes the speed figures (the load
+Writes bench/out/verify.json (keeps the other modes' last figures) and, once it holds speed figures, the
+``verify`` section of bench/results.json (bench/run_all.py's format; ``--no-results``: not). The machine's other load changes the speed figures (the load
 average is recorded with them); CPU seconds are less sensitive to it than wall seconds.
 """
 
@@ -221,6 +221,7 @@ def main() -> int:
     ap.add_argument("--sweep", type=int, nargs="*", default=None, help="solver iteration counts (default 10 15 20 30 50)")
     ap.add_argument("--determinism", action="store_true")
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per speed sample [s]")
+    ap.add_argument("--no-results", action="store_true", help="do not write bench/results.json")
     ap.add_argument("--samples-dir", type=Path, default=ROOT / "processed" / "samples",
                     help="the sweep's samples (a copy keeps them fixed while a build rewrites processed/)")
     args = ap.parse_args()
@@ -244,6 +245,11 @@ def main() -> int:
             data["summary"]["byte_identical_runs"] = data["determinism"]["byte_identical"]
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
+    if not args.no_results and "speed" in data:
+        sys.path.insert(0, str(ROOT / "bench"))
+        from bench_retrieval import write_results_section
+
+        write_results_section("verify", data)
     return 0
 
 
