@@ -9,6 +9,9 @@ WALKLIB := $(BIN)/walklib
 INSTALLED := $(VENV)/.installed
 CONFIG := configs/pipeline.toml
 STAMPS := processed/.config
+# the build lock lives beside processed/, not in it: `rm -rf processed` (or `make clean`) during a build would
+# delete a lock file inside it, and a second build would lock a new file while the first still ran
+LOCK := .walklib-build.lock
 
 # library captures: every capture in raw/ (follow captures live in raw/follow/)
 CAPTURES := $(sort $(wildcard raw/*.csv.gz raw/*.csv raw/*.c3d raw/*.trc))
@@ -43,11 +46,10 @@ $(INSTALLED): pyproject.toml
 ## build-library: ingest -> clean -> kinematics -> retarget -> verify -> library, for every capture in raw/
 # A trial that fails a stage does not stop the others (-k); the library is built from every trial that
 # got through verify, and the command fails at the end if any trial failed (listed in processed/failed/).
-# Two builds on one folder: the second refuses at once with a message (a lock on processed/.walklib.lock).
+# Two builds on one folder: the second refuses at once with a message (a lock on .walklib-build.lock).
 build-library: $(INSTALLED)
-	@mkdir -p processed
-	@flock -n -E 75 processed/.walklib.lock $(MAKE) --no-print-directory _build-library; rc=$$?; \
-	  if [ $$rc -eq 75 ]; then echo "build-library: another build is running on processed/ (lock processed/.walklib.lock); try again when it ends"; fi; \
+	@flock -n -E 75 $(LOCK) $(MAKE) --no-print-directory _build-library; rc=$$?; \
+	  if [ $$rc -eq 75 ]; then echo "build-library: another build is running on processed/ (lock $(LOCK)); try again when it ends"; fi; \
 	  exit $$rc
 
 _build-library:
@@ -90,7 +92,8 @@ lint: $(INSTALLED)
 
 ## clean: remove generated outputs (processed/, reports/); raw/ is never touched
 clean:
-	rm -rf processed reports
+	@flock -n -E 75 $(LOCK) rm -rf processed reports; rc=$$?; \
+	  if [ $$rc -eq 75 ]; then echo "clean: a build is running (lock $(LOCK)); nothing removed"; fi; exit $$rc
 
 # --- config stamps: a stage reruns when its own section (or its data files) changed --------------------
 $(STAMPS)/%.stamp: FORCE | $(INSTALLED)

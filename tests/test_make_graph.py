@@ -113,3 +113,23 @@ def test_make_rebuilds_only_what_changed(project: Path) -> None:
 
     _edit_table(config, "library", "test_only_key = 2  # make-graph test")
     assert make(project, "build-library") == ["library verified"]
+
+
+def test_second_build_and_clean_refused_while_a_build_holds_the_lock(project: Path) -> None:
+    """While a build holds .walklib-build.lock (beside processed/, so deleting processed/ cannot split it), a
+    second `make build-library` and `make clean` refuse at once with one message and run nothing."""
+    import fcntl
+
+    (project / "processed").mkdir()
+    (project / "processed" / "keep.txt").write_text("x")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}
+    with open(project / ".walklib-build.lock", "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        for target in ("build-library", "clean"):
+            res = subprocess.run(["make", "--no-print-directory", target, f"WALKLIB={project / 'fake_walklib'}",
+                                  f"INSTALLED={project / 'installed'}"], cwd=project, capture_output=True,
+                                 text=True, env=env, timeout=60)
+            assert res.returncode != 0
+            assert "lock .walklib-build.lock" in res.stdout + res.stderr
+    assert (project / "processed" / "keep.txt").exists()
+    assert not (project / "log.txt").exists() or (project / "log.txt").read_text() == ""
