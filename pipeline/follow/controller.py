@@ -44,6 +44,10 @@ class FollowConfig:
     # PD law (PAPER 5.2)
     kp_per_s: float = param(0.2, unit="1/s", min=0.0, max=10.0, doc="K_P: target speed change per metre of error")
     kd: float = param(0.0, min=0.0, max=10.0, doc="K_D: target speed change per m/s of error rate")
+    person_speed: str = param("latest_step", choices=("latest_step", "last_step"),
+                              doc="V_H of the PD law: the pelvis's mean speed over the last half stride time (one "
+                                  "step), ending now (latest_step), or the last completed gait cycle's speed "
+                                  "(last_step: a stride-long mean ending at its lift-off, up to a cycle behind)")
     error_estimate: str = param("cycle_mean", choices=("cycle_mean", "instant"),
                                 doc="e of the PD law: the mean following error over the cycle just walked "
                                     "(cycle_mean) or its value at the decision's landing (instant)")
@@ -77,6 +81,9 @@ class FollowConfig:
                                     doc="a transition's multi-body ZMP stays this far inside the support polygon")
     max_jump_deg: float = param(10.0, unit="deg", min=0.0, max=180.0,
                                 doc="a splice whose postures differ more than this (any joint) is refused")
+    switch_qc_ratio: float = param(3.0, min=1.0, max=100.0,
+                                   doc="a switch may splice at a pair of Q_c up to this x the best pair's, chosen "
+                                       "by the following error predicted at the next landing (1 = smallest Q_c)")
     switch_fallbacks: int = param(4, min=0, max=100,
                                   doc="a refused switch tries up to this many samples between the current speed "
                                       "and the target (nearest the target first)")

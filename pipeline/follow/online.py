@@ -22,6 +22,8 @@ Cost: a few dozen numpy scalar operations per frame (bench/bench_follower.py mea
 
 from __future__ import annotations
 
+import bisect
+import math
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -31,6 +33,7 @@ from numpy.typing import NDArray
 from pipeline.human.gait import GaitConfig
 
 SIDES = ("l", "r")
+LONG_WINDOW_S = 12.0   # s: pelvis positions kept for speed_over (longer than the slowest stride, 8.2 s)
 FOOT_MARKERS = {s: (f"heel_{s}", f"toe_{s}") for s in SIDES}
 PELVIS_MARKERS = ("asis_l", "asis_r", "psis_l", "psis_r", "sacrum")
 
@@ -91,6 +94,7 @@ class OnlineGait:
         self.events: list[tuple[float, str, str]] = []   # (time, side, "toe_off" | "heel_strike")
         self.position_m = float("nan")
         self._pos_hist: deque[tuple[float, float]] = deque()
+        self._pos_long: deque[tuple[float, float]] = deque()   # the last LONG_WINDOW_S of (t, position)
         self._pelvis_off: list[float] | None = None
         self.speed_now_mps = float("nan")   # pelvis speed over the last second
         self.time_s = float("nan")
@@ -120,6 +124,10 @@ class OnlineGait:
             est = [v - o for v, o, ok in zip(xs, off, seen, strict=True) if ok]
             self.position_m = sum(est) / len(est)
         if any(seen) and self.position_m == self.position_m:
+            long = self._pos_long
+            long.append((t, self.position_m))
+            while t - long[0][0] > LONG_WINDOW_S:
+                long.popleft()
             hist = self._pos_hist
             hist.append((t, self.position_m))
             while t - hist[0][0] > 1.0:
@@ -232,6 +240,18 @@ class OnlineGait:
     def last_step(self) -> PersonStep | None:
         """The latest completed gait cycle (None before the first)."""
         return self.steps[-1] if self.steps else None
+
+    def speed_over(self, window_s: float) -> float:
+        """The pelvis's mean forward speed over the last ``window_s`` [m/s] (at most LONG_WINDOW_S); NaN before
+        that much has been seen. Over a whole stride it is the step speed's definition brought up to now."""
+        long = self._pos_long
+        if not long or not window_s > 0 or long[-1][0] - long[0][0] < min(window_s, LONG_WINDOW_S) - 1e-9:
+            return float("nan")
+        t_now, x_now = long[-1]
+        t0 = t_now - min(window_s, LONG_WINDOW_S)
+        i = bisect.bisect_left(long, (t0, -math.inf))
+        t_a, x_a = long[min(i, len(long) - 1)]
+        return (x_now - x_a) / (t_now - t_a) if t_now > t_a else float("nan")
 
     @property
     def last_full_step(self) -> PersonStep | None:

@@ -21,7 +21,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -90,6 +90,7 @@ class Track:
     cycle_ds: tuple[tuple[int, int], ...]  # the cycle's two DS windows (relative): right landing, left landing
     cycle_advance_m: float   # base travel over one cycle
     speed_mps: float         # cycle_advance_m / cycle duration
+    cycle_x: Array = field(default_factory=lambda: np.zeros(0))  # (n,) odometry over the looped cycle [m], 0 at its start
 
     @property
     def cycle_len(self) -> int:
@@ -141,9 +142,16 @@ def prepare_track(sample_id: str, rows: pd.DataFrame, model: RobotModel) -> Trac
     if half is None:
         raise ValueError(f"sample {sample_id}: no left landing inside its steady cycle")
     base_x = odometry(model, q, support)
-    adv = float(base_x[c1] - base_x[c0])
+    # the travel per cycle is that of the periodic cycle as it is played, looped (the second loop of three):
+    # made periodic, a cycle whose two strides differ (a sample's first steady strides still catching up)
+    # advances by another amount than the original rows did (p160_v005: 0.104 m there, 0.13 m looped)
+    n_c = len(cq)
+    sup_c = support[c0:c1]
+    loop = odometry(model, np.vstack([cq, cq, cq, cq[:1]]), np.concatenate([sup_c, sup_c, sup_c, sup_c[:1]]))
+    adv = float(loop[2 * n_c] - loop[n_c])
+    cycle_x = loop[n_c:2 * n_c] - loop[n_c]
     return Track(sample_id, rate, q, qd, support, phase, base_x, tuple(ds), c0, c1, cq, cqd, half,
-                 tuple(cycle_ds), adv, adv / period)
+                 tuple(cycle_ds), adv, adv / period, cycle_x)
 
 
 # --------------------------------------------------------------------------------------------- splice

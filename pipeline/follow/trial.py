@@ -61,16 +61,16 @@ class _Sim:
 
     def __init__(self, robot: RobotModel, vcfg: verify.VerifyConfig, friction: float, q0: Array,
                  base_xy: tuple[float, float]) -> None:
-        import pybullet
+        pybullet = verify._pybullet()  # noqa: SLF001 - imported with its build-time banner silenced
         from pybullet_utils.bullet_client import BulletClient
 
-        self.pb = pybullet
         with verify._stdout_silenced():  # noqa: SLF001 - the DIRECT connect prints on fd 1
             c = BulletClient(connection_mode=pybullet.DIRECT)
+        self.pb = pybullet
         self.c = c
         c.setGravity(0.0, 0.0, -verify.GRAVITY_MPS2)
         c.setTimeStep(vcfg.time_step_s)
-        c.setPhysicsEngineParameter(numSolverIterations=vcfg.solver_iterations, deterministicOverlappingPairs=1)
+        c.setPhysicsEngineParameter(**verify.engine_parameters(vcfg))
         self.plane = c.createMultiBody(0, c.createCollisionShape(pybullet.GEOM_PLANE))
         c.changeDynamics(self.plane, -1, lateralFriction=1.0)
         flags = pybullet.URDF_USE_INERTIA_FROM_FILE
@@ -326,15 +326,41 @@ def run_follow(
         qd = np.column_stack([np.interp(x, grid, cur.cycle_qd[:, j]) for j in range(cur.cycle_q.shape[1])])
         return q, qd * f[:, None]
 
-    def switch_rows(cur: splice.Track, new: splice.Track, t: float) -> tuple[Array, Array] | None:
-        """Rows from the present right-landing boundary to the new sample's left landing, or None."""
+    def switch_rows(cur: splice.Track, new: splice.Track, t: float, v_person: float) -> tuple[Array, Array] | None:
+        """Rows from the present right-landing boundary to the new sample's left landing, or None.
+
+        The splice pair is the smallest Q_c's (PAPER 5.3); with ``switch_qc_ratio`` > 1 the pairs within that
+        ratio of the best Q_c (one per instant of the present window) are tried in the order of the following
+        error they predict at the new sample's left landing (FK odometry of the very rows, the person walking
+        on at ``v_person``): the transition's own travel (the pelvis moving from the present posture to the
+        new one over the stance foot) then corrects the error instead of adding to it."""
         a0, a1 = cur.cycle_ds[0]
         b0, b1 = new.cycle_ds[0]
         step = max(1, int(round(cfg.splice_step_s / dt)))
-        cands = splice.find_splice(cur.cycle_q[a0:a1], new.cycle_q[b0:b1], weights=w_qc, joint_range=jrange,
-                                   normalise=scfg.qc_normalise, step=step)
+        pairs = splice.find_splice(cur.cycle_q[a0:a1], new.cycle_q[b0:b1], weights=w_qc, joint_range=jrange,
+                                   normalise=scfg.qc_normalise, step=step,
+                                   top=10**9 if cfg.switch_qc_ratio > 1.0 else 5)
+        cands = pairs[:5]
+        if cfg.switch_qc_ratio > 1.0 and pairs and len(new.cycle_x) and len(cur.cycle_x):
+            qc_max = pairs[0][2] * cfg.switch_qc_ratio + 1e-9
+            seen: set[int] = set()
+            scored = []
+            e_now = error_now(t)
+            for i, j, qc in pairs:
+                if qc > qc_max:
+                    break
+                if i in seen:
+                    continue
+                seen.add(i)
+                i0, j0 = a0 + i, b0 + j
+                trav = float(cur.cycle_x[i0] - cur.cycle_x[0]) + float(new.cycle_x[new.cycle_half] - new.cycle_x[j0])
+                dur = (i0 + new.cycle_half - j0) / new.rate_hz
+                scored.append((abs(e_now + v_person * dur - trav), i, j, qc))
+            scored.sort()
+            cands = [(i, j, qc) for _e, i, j, qc in scored[:cfg.stop_tries]] + pairs[:2]
         nonlocal n_rejected
         last = "no candidate"
+        best_sw: tuple[float, Array, Array, splice.TransitionCheck] | None = None
         for i, j, _qc in cands:
             i0, j0 = a0 + i, b0 + j
             try:
@@ -352,9 +378,22 @@ def run_follow(
                                           min_zmp_margin_m=cfg.min_zmp_margin_m, stance="r",
                                           max_jump_deg=cfg.max_jump_deg)
             if chk.ok:
-                transitions.append(chk)
-                return (np.concatenate([cur.cycle_q[:i0], tq]), np.concatenate([cur.cycle_qd[:i0], tqd]))
+                rows_q = np.concatenate([cur.cycle_q[:i0], tq])
+                rows_qd = np.concatenate([cur.cycle_qd[:i0], tqd])
+                if cfg.switch_qc_ratio <= 1.0:
+                    transitions.append(chk)
+                    return rows_q, rows_qd
+                sup = np.concatenate([cur.support[cur.cycle_start:cur.cycle_start + i0],
+                                      new.support[new.cycle_start + j0:new.cycle_start + new.cycle_half]])
+                trav = float(splice.odometry(robot, rows_q, sup)[-1])
+                cost = abs(error_now(t) + v_person * len(rows_q) / new.rate_hz - trav)
+                if best_sw is None or cost < best_sw[0]:
+                    best_sw = (cost, rows_q, rows_qd, chk)
+                continue
             last = chk.reason
+        if best_sw is not None:
+            transitions.append(best_sw[3])
+            return best_sw[1], best_sw[2]
         n_rejected += 1
         event(t, f"switch to {new.sample_id} rejected: {last}")
         return None
@@ -533,8 +572,12 @@ def run_follow(
                             body_done = True
                             if body_fn is not None:
                                 person_body = dict(body_fn(person.iloc[:j_p]) or {})
+                        v_first = step_p.speed_mps
+                        if cfg.person_speed == "latest_step":  # as every later decision: the latest step's mean
+                            v_s = online.speed_over(0.5 * step_p.stride_time_s)
+                            v_first = v_s if np.isfinite(v_s) and v_s > 0 else v_first
                         dec = ctrl.decide(t, person_step_length_m=scale_step(step_p.step_length_m),
-                                          person_speed_mps=step_p.speed_mps, error_m=0.0, error_rate_mps=0.0,
+                                          person_speed_mps=v_first, error_m=0.0, error_rate_mps=0.0,
                                           current_id=None, body=person_body)
                         decisions.append(dec)
                         current = tracks[dec.chosen_id]
@@ -596,7 +639,15 @@ def run_follow(
                         assert step_p is not None
                         # a person slowing down shows it in the pelvis before a slower step completes
                         v_h = step_p.speed_mps
-                        if np.isfinite(online.speed_now_mps) and 0.0 <= online.speed_now_mps < v_h:
+                        if cfg.person_speed == "latest_step":
+                            # the pelvis's mean over the last half stride (one step: the pelvis's own speed
+                            # oscillates once per step, so the mean over one is free of it), ending now
+                            v_s = online.speed_over(0.5 * step_p.stride_time_s)
+                            if np.isfinite(v_s) and v_s > 0:
+                                v_h = v_s
+                        # (a clear slow-down only: the pelvis's 1 s speed also dips within every step)
+                        if np.isfinite(online.speed_now_mps) and 0.0 <= online.speed_now_mps < \
+                                (cfg.pause_speed_ratio if cfg.person_speed == "latest_step" else 1.0) * v_h:
                             v_h = max(online.speed_now_mps, cfg.min_target_speed_mps)
                         dec = ctrl.decide(t, person_step_length_m=scale_step(step_p.step_length_m),
                                           person_speed_mps=v_h,
@@ -615,7 +666,7 @@ def run_follow(
                                               and (tr.speed_mps - v_cur) * (v_tgt - v_cur) > 0),
                                              key=lambda k: (abs(tracks[k].speed_mps - v_tgt), k))
                             for cand in [dec.chosen_id, *between[:cfg.switch_fallbacks]]:
-                                rows = switch_rows(current, tracks[cand], t)
+                                rows = switch_rows(current, tracks[cand], t, v_h)
                                 if rows is not None:
                                     event(t, f"switch {current.sample_id} -> {cand}")
                                     current = tracks[cand]
