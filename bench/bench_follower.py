@@ -36,6 +36,7 @@ def main() -> None:
     from pipeline.follow.trial import person_stream
     from pipeline.human.gait import GaitConfig
     from pipeline.library import LibraryConfig
+    from pipeline.errors import UnreachableError
     from pipeline.similarity import SimilarityConfig
 
     frame, meta = ingest_in_memory(args.capture, args.config)
@@ -77,8 +78,16 @@ def main() -> None:
             step = max(1, round(cfg.splice_step_s * new.rate_hz))
             i, j, _ = splice.find_splice(cur.cycle_q[a0:a1], new.cycle_q[b0:b1], weights=w, joint_range=rng_j,
                                          step=step)[0]
-            tq, tqd = splice.transition(robot, cur.cycle_q[a0 + i - 1], cur.cycle_q[a0 + i],
-                                        new.cycle_q[b0 + j:new.cycle_half], new.rate_hz)
+            sup = new.support[new.cycle_start + b0 + j:new.cycle_start + new.cycle_half]
+            try:
+                tq, tqd = splice.transition(robot, cur.cycle_q[a0 + i - 1], cur.cycle_q[a0 + i],
+                                            new.cycle_q[b0 + j:new.cycle_half], new.rate_hz, support=sup, stance="r")
+            except UnreachableError:  # a refused transition costs its search too; the follower tries the next
+                times.append(time.perf_counter() - a)
+                continue
+            # the follower predicts the travel of the rows it may play (FK odometry), stop_tries of them
+            for _ in range(cfg.stop_tries):
+                splice.odometry(robot, tq, sup)
             splice.check_transition(robot, tq, tqd, new.support[new.cycle_start + b0 + j:new.cycle_start + new.cycle_half],
                                     cur.cycle_q[a0 + i] - new.cycle_q[b0 + j], rate_hz=new.rate_hz,
                                     velocity_safety=cfg.velocity_safety, min_zmp_margin_m=cfg.min_zmp_margin_m,
