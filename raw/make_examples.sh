@@ -26,8 +26,9 @@ synth -o raw/p176_v032.csv.gz --height-m 1.76 --speed-mps 0.32 --rate-hz 120 --s
 # filling the speed gaps the follow trials walk through (robot speeds 0.021-0.202 m/s; the paper's 0.024-0.028 m/s
 # needed samples within ~10 %: with the nearest 0.018 and 0.032 m/s the robot alternated and ran 50-70 mm off).
 # Seeds/heights chosen among candidates that pass verify: p166_v060, p171_v100, p179_v068, p181_v048 and
-# p167_v062 (same command style) put the CoP on a foot edge at a lift-off of an accelerating step (README).
+# p167_v062, p179_v041 (same command style) put the CoP on a foot edge at a lift-off of an accelerating step (README).
 synth -o raw/p170_v036.csv.gz --height-m 1.70 --speed-mps 0.036 --rate-hz 120 --seed 21 --occlusion low
+synth -o raw/p173_v039.csv.gz --height-m 1.73 --speed-mps 0.039 --rate-hz 120 --seed 47 --occlusion low
 synth -o raw/p177_v040.csv.gz --height-m 1.77 --speed-mps 0.040 --rate-hz 120 --seed 22 --occlusion low --first-swing l
 synth -o raw/p176_v042.csv.gz --height-m 1.76 --speed-mps 0.042 --rate-hz 120 --seed 31 --occlusion low
 synth -o raw/p163_v044.csv.gz --height-m 1.63 --speed-mps 0.044 --rate-hz 120 --seed 23 --occlusion low

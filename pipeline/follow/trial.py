@@ -627,7 +627,11 @@ def run_follow(
                             planned = True
                     if not planned and boundary == "r" and stop_time is None:
                         e = error_now(t)
-                        if cfg.error_estimate == "cycle_mean" and err_acc[1] > 0:
+                        if cfg.error_estimate == "cycle_mean" and err_acc[1] == 0 and t == follow_start:
+                            # following starts now: the set distance was taken so that the cycle mean is 0;
+                            # the error at this landing is only the surge's phase
+                            e = 0.0
+                        elif cfg.error_estimate == "cycle_mean" and err_acc[1] > 0:
                             # the base surges in double support and idles in single support (+-20-40 mm within
                             # a slow cycle): the error at one landing carries that phase; its mean over the
                             # cycle just walked does not
