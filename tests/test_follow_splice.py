@@ -168,3 +168,11 @@ def test_contact_transition_keeps_feet_spacing_in_double_support(model) -> None:
     s_free = kin.sole_poses(model, tq_free)
     drift = np.ptp(s_free["r"].pos[ds, 0] - s_free["l"].pos[ds, 0])
     assert drift > 0.01  # the old behaviour this replaces: the feet slide 10+ mm relative to each other
+
+
+def test_near_best_pairs_one_per_row_within_ratio() -> None:
+    """Pairs within the Q_c ratio of the best, each old row once (with its best new row), in Q_c order."""
+    pairs = [(3, 1, 0.10), (3, 2, 0.12), (5, 0, 0.15), (7, 4, 0.29), (8, 1, 0.31)]
+    assert splice.near_best_pairs(pairs, 3.0) == [(3, 1, 0.10), (5, 0, 0.15), (7, 4, 0.29)]
+    assert splice.near_best_pairs(pairs, 1.0) == [(3, 1, 0.10)]
+    assert splice.near_best_pairs([], 3.0) == []

@@ -181,6 +181,24 @@ def find_splice(q_old: Array, q_new: Array, *, weights: Array, joint_range: Arra
     return [(int(ia[k // len(ib)]), int(ib[k % len(ib)]), float(qc[k])) for k in order]
 
 
+def near_best_pairs(pairs: list[tuple[int, int, float]], qc_ratio: float) -> list[tuple[int, int, float]]:
+    """Of ``pairs`` sorted by Q_c (:func:`find_splice`), those within ``qc_ratio`` x the best Q_c, one per old
+    row ``i`` (its best new row), in Q_c order: the candidates when something else (where the robot will be)
+    decides among near-equal splices."""
+    if not pairs:
+        return []
+    qc_max = pairs[0][2] * qc_ratio + 1e-9
+    seen: set[int] = set()
+    out = []
+    for i, j, qc in pairs:
+        if qc > qc_max:
+            break
+        if i not in seen:
+            seen.add(i)
+            out.append((i, j, qc))
+    return out
+
+
 def quintic_offset(dq: Array, dqd: Array, n: int, rate_hz: float) -> tuple[Array, Array]:
     """(n, m) offset and its rate decaying from (dq, dqd) to 0 with zero acceleration at both ends."""
     dur = n / rate_hz

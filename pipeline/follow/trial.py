@@ -342,16 +342,9 @@ def run_follow(
                                    top=10**9 if cfg.switch_qc_ratio > 1.0 else 5)
         cands = pairs[:5]
         if cfg.switch_qc_ratio > 1.0 and pairs and len(new.cycle_x) and len(cur.cycle_x):
-            qc_max = pairs[0][2] * cfg.switch_qc_ratio + 1e-9
-            seen: set[int] = set()
             scored = []
             e_now = error_now(t)
-            for i, j, qc in pairs:
-                if qc > qc_max:
-                    break
-                if i in seen:
-                    continue
-                seen.add(i)
+            for i, j, qc in splice.near_best_pairs(pairs, cfg.switch_qc_ratio):
                 i0, j0 = a0 + i, b0 + j
                 trav = float(cur.cycle_x[i0] - cur.cycle_x[0]) + float(new.cycle_x[new.cycle_half] - new.cycle_x[j0])
                 dur = (i0 + new.cycle_half - j0) / new.rate_hz
@@ -475,17 +468,8 @@ def run_follow(
             # the stop trades some posture match (Q_c) for where the robot stands: among the pairs within
             # stop_qc_ratio x the best Q_c (each old row with its best new row), those whose predicted
             # travel is nearest the remaining distance are tried first
-            qc_max = pairs[0][2] * cfg.stop_qc_ratio + 1e-9
-            seen_i: set[int] = set()
-            cands = []
-            for i, j, qc in pairs:
-                if qc > qc_max:
-                    break
-                if i in seen_i:
-                    continue
-                seen_i.add(i)
-                cands.append((abs(remaining - float(lead_x[min(i, len(lead_x) - 1)])
-                                  - float(tr.base_x[-1] - tr.base_x[a + j])), i, j))
+            cands = [(abs(remaining - float(lead_x[min(i, len(lead_x) - 1)]) - float(tr.base_x[-1] - tr.base_x[a + j])),
+                      i, j) for i, j, _qc in splice.near_best_pairs(pairs, cfg.stop_qc_ratio)]
             cands.sort()
             for _err, i, j in cands[:cfg.stop_tries]:
                 i0, j0 = win[0] + i, a + j
