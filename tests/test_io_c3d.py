@@ -111,17 +111,32 @@ def _record(data: bytes, name: bytes) -> int:
     return data.index(name, 512) - 2
 
 
-def test_ezc3d_hang_is_refused_before_ezc3d(tmp_path: Path) -> None:
+@pytest.fixture()
+def hang_c3d(tmp_path: Path) -> tuple[Path, int]:
+    """(file, record offset): a small C3D whose ANALOG:FORMAT dimension count and first dimensions are
+    overwritten with 7f 80 ff 80, as the fuzzer did to a cut of walking2.c3d: 127 dimensions, which made
+    ``ezc3d.c3d()`` loop for hours. Built here from a synthetic C3D (no real capture is copied)."""
+    data = _write_c3d(tmp_path / "ok.c3d", ("LASI", "RASI", "LHEE"), np.full((5, 3, 3), 500.0)).read_bytes()
+    off = _record(data, b"FORMAT")
+    dims = off + 2 + (data[off] & 0x7F) + 2 + 1   # name length, group id, name, next pointer, type
+    out = tmp_path / "ezc3d_hang_dimensions.c3d"
+    out.write_bytes(data[:dims] + bytes([0x7F, 0x80, 0xFF, 0x80]) + data[dims + 4:])
+    return out, off
+
+
+def test_ezc3d_hang_is_refused_before_ezc3d(hang_c3d: tuple[Path, int]) -> None:
     """Regression (fuzzer): the C3D whose ANALOG:FORMAT dimension count was overwritten (127 dimensions,
     ezc3d loops for hours) is an InputError naming the record's byte offset, without calling ezc3d."""
+    path, off = hang_c3d
     with pytest.raises(InputError) as info:
-        read_c3d(BAD / "ezc3d_hang_dimensions.c3d", timeout_s=5.0)
+        read_c3d(path, timeout_s=5.0)
     msg = str(info.value)
-    assert "byte offset 1011" in msg and "'FORMAT'" in msg and "127 dimensions" in msg
+    assert f"byte offset {off}" in msg and "'FORMAT'" in msg and "127 dimensions" in msg
 
 
 def test_reader_that_hangs_is_stopped_by_the_configured_timeout(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                                               config_path: Path) -> None:
+                                                               config_path: Path,
+                                                               hang_c3d: tuple[Path, int]) -> None:
     """With the parameter check switched off, ezc3d hangs on the damaged file: walklib ingest stops it
     after [ingest] c3d_read_timeout_s and reports one error line naming the file; no output."""
     from click.testing import CliRunner
@@ -134,7 +149,7 @@ def test_reader_that_hangs_is_stopped_by_the_configured_timeout(tmp_path: Path, 
     assert "c3d_read_timeout_s = 60.0" in text
     cfg.write_text(text.replace("c3d_read_timeout_s = 60.0", "c3d_read_timeout_s = 1.5"))
     out = tmp_path / "o.parquet"
-    r = CliRunner().invoke(main, ["ingest", str(BAD / "ezc3d_hang_dimensions.c3d"), "-o", str(out),
+    r = CliRunner().invoke(main, ["ingest", str(hang_c3d[0]), "-o", str(out),
                                   "--config", str(cfg)])
     errors = [ln for ln in r.output.splitlines() if ln.startswith("error:")]
     assert r.exit_code == 1 and len(errors) == 1, r.output
@@ -153,10 +168,15 @@ def test_reader_crash_in_the_child_is_an_input_error() -> None:
     assert run_isolated(sum, ([1, 2, 3],), timeout_s=30.0, path="x.c3d", what="sum") == 6
 
 
-def test_truncated_frame_data_names_the_frame() -> None:
+def test_truncated_frame_data_names_the_frame(tmp_path: Path) -> None:
     """A C3D cut inside its frame data names the first incomplete frame (ezc3d silently returned fewer frames)."""
+    data = _write_c3d(tmp_path / "ok.c3d", ("LASI", "RASI", "LHEE"), np.full((5, 3, 3), 500.0)).read_bytes()
+    start = (int.from_bytes(data[16:18], "little") - 1) * 512   # header word 9: first data block
+    frame_bytes = 3 * 4 * 4                                      # 3 points x (x, y, z, residual) x float32
+    cut = tmp_path / "truncated_frames.c3d"
+    cut.write_bytes(data[:start + 2 * frame_bytes + 20])          # inside frame 3
     with pytest.raises(InputError) as info:
-        read_c3d(BAD / "truncated_frames.c3d")
+        read_c3d(cut)
     assert info.value.frame == 3 and "truncated" in str(info.value)
 
 
