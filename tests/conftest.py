@@ -30,3 +30,16 @@ def shared_data() -> Path:
 @pytest.fixture(scope="session")
 def config_path() -> Path:
     return CONFIG
+
+
+@pytest.fixture(scope="session")
+def walk_capture(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small synthetic capture (30 Hz, no occlusion) made once for the tests that only read or copy it."""
+    from click.testing import CliRunner
+
+    from pipeline.cli import main
+
+    out = tmp_path_factory.mktemp("raw") / "walk.csv.gz"
+    res = CliRunner().invoke(main, ["synth", "-o", str(out), "--rate-hz", "30", "--occlusion", "none"])
+    assert res.exit_code == 0, res.output
+    return out

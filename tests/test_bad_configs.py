@@ -11,14 +11,6 @@ from click.testing import CliRunner
 from pipeline.cli import main
 
 
-@pytest.fixture(scope="module")
-def capture(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("raw") / "walk.csv.gz"
-    res = CliRunner().invoke(main, ["synth", "-o", str(out), "--rate-hz", "30", "--occlusion", "none"])
-    assert res.exit_code == 0, res.output
-    return out
-
-
 def _config(tmp_path: Path, config_path: Path, table: str, key: str, line: str | None) -> Path:
     """A copy of the project config with ``key`` of ``[table]`` replaced by ``line`` (None: appended)."""
     text = config_path.read_text()
@@ -62,12 +54,12 @@ INGEST_CASES = [
 
 
 @pytest.mark.parametrize(("what", "key", "line", "named"), INGEST_CASES, ids=[c[0] for c in INGEST_CASES])
-def test_bad_ingest_config_is_one_line_naming_the_key(what: str, key: str, line: str, named: str, capture: Path,
+def test_bad_ingest_config_is_one_line_naming_the_key(what: str, key: str, line: str, named: str, walk_capture: Path,
                                                       tmp_path: Path, config_path: Path) -> None:
     """Unknown key, wrong unit suffix, out-of-range value, wrong type: one error line naming the key."""
     cfg = _config(tmp_path, config_path, "ingest", key, line)
     out = tmp_path / "out" / "walk.parquet"
-    res = CliRunner().invoke(main, ["ingest", str(capture), "-o", str(out), "--config", str(cfg)])
+    res = CliRunner().invoke(main, ["ingest", str(walk_capture), "-o", str(out), "--config", str(cfg)])
     _assert_one_line(res, named)
     assert not out.exists()
 
@@ -107,9 +99,9 @@ def test_missing_robot_option_names_the_option(tmp_path: Path) -> None:
     assert "nobot.toml not found" in res.output
 
 
-def test_missing_config_file_is_one_line(capture: Path, tmp_path: Path) -> None:
+def test_missing_config_file_is_one_line(walk_capture: Path, tmp_path: Path) -> None:
     """A --config path that does not exist is one line naming the file."""
-    res = CliRunner().invoke(main, ["ingest", str(capture), "-o", str(tmp_path / "o.parquet"),
+    res = CliRunner().invoke(main, ["ingest", str(walk_capture), "-o", str(tmp_path / "o.parquet"),
                                     "--config", str(tmp_path / "nope.toml")])
     assert res.exit_code != 0 and "Traceback" not in res.output
     assert "nope.toml" in res.output and len([ln for ln in res.output.splitlines() if ln.lower().startswith("error")]) == 1

@@ -41,22 +41,14 @@ def _tree(root: Path) -> set[str]:
     return {str(p.relative_to(root)) for p in root.rglob("*")}
 
 
-@pytest.fixture(scope="module")
-def capture(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("raw") / "walk.csv.gz"
-    res = CliRunner().invoke(main, ["synth", "-o", str(out), "--rate-hz", "30", "--occlusion", "none"])
-    assert res.exit_code == 0, res.output
-    return out
-
-
-def test_stages_write_only_in_their_output_folder(capture: Path, tmp_path: Path) -> None:
+def test_stages_write_only_in_their_output_folder(walk_capture: Path, tmp_path: Path) -> None:
     """ingest, clean and kinematics over folders holding oddly named files: the good file is processed,
     each odd one is an error line, and nothing appears outside the output folders."""
     raw = tmp_path / "raw"
     raw.mkdir()
     odd = ["..csv.gz", "a b.csv.gz", "-x.csv.gz", "semi;colon.csv.gz", "x..y.csv.gz", "ütf.csv.gz"]
     for n in ["good.csv.gz", *odd]:
-        shutil.copy(capture, raw / n)
+        shutil.copy(walk_capture, raw / n)
     work = tmp_path / "work"  # the only place stages may write
     before = _tree(tmp_path)
     runner = CliRunner()
@@ -88,9 +80,9 @@ def test_stages_write_only_in_their_output_folder(capture: Path, tmp_path: Path)
     assert not [p for p in after if Path(p).name.endswith(".tmp")]
 
 
-def test_single_file_output_stays_where_asked(capture: Path, tmp_path: Path) -> None:
+def test_single_file_output_stays_where_asked(walk_capture: Path, tmp_path: Path) -> None:
     """``-o x.parquet`` writes exactly that file (and its folder), nothing beside it but the output."""
     before = _tree(tmp_path)
-    res = CliRunner().invoke(main, ["ingest", str(capture), "-o", str(tmp_path / "o" / "walk.parquet")])
+    res = CliRunner().invoke(main, ["ingest", str(walk_capture), "-o", str(tmp_path / "o" / "walk.parquet")])
     assert res.exit_code == 0, res.output
     assert _tree(tmp_path) - before == {"o", "o/walk.parquet"}
