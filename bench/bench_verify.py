@@ -6,17 +6,19 @@ Modes (any combination; the default is --speed):
 --speed        The same samples (default: the first 10 s of processed/samples/p175_paper and p176_v032, the
                paper's speed and the library's fastest walk) at both frictions, simulated by
                (a) the pre-issue-8 ``simulate`` (pipeline/verify.py at BASELINE_REV, loaded from git) at the
-               old settings (50 solver iterations), (b) the current ``simulate`` at 50 iterations (the loop's
-               gain alone) and (c) the current ``simulate`` at the configured ``[verify]`` settings. Per setting:
+               old settings (1 ms, 50 solver iterations), (b) the current ``simulate`` at 1 ms and 50 iterations
+               (the loop's gain alone), (c) at 1 ms and 30 iterations and (d) at the configured ``[verify]``
+               settings (step, iterations; the servo's time constant is the same in all). Per setting:
                simulated s / wall s (one process = one core) and simulated s / CPU s, and the ratio to (a);
                plus the bare PyBullet step cost.
 --sweep [N..]  Every processed/samples/*.parquet (or --samples-dir), whole, at both frictions, per solver iteration count
-               (default 10 15 20 30 50): max / RMS tracking error [deg], smallest CoP margin [mm], largest
-               slip [mm], verdict, speed. The table behind ``[verify] solver_iterations``.
+               (default 10 15 20 30 50) and physics step (``--steps 0.001 0.0025``; default the configured
+               one): max / RMS tracking error [deg], smallest CoP margin [mm], largest slip [mm], verdict,
+               speed. The table behind ``[verify] time_step_s`` and ``solver_iterations``.
 --determinism  One sample verified twice through the CLI (``walklib verify``): the two JSON files must be
                byte-identical.
 
-    .venv/bin/python bench/bench_verify.py [--speed] [--sweep [10 15 20 30 50]] [--determinism]
+    .venv/bin/python bench/bench_verify.py [--speed] [--sweep [10 15 20 30 50] [--steps S ..]] [--determinism]
 
 Writes bench/out/verify.json (keeps the other modes' last figures) and, once it holds speed figures, the
 ``verify`` section of bench/results.json (bench/run_all.py's format; ``--no-results``: not). The machine's other load changes the speed figures (the load
@@ -104,9 +106,14 @@ def bare_step_us(robot: RobotModel, iterations: int, n: int = 2000) -> float:
 def speed(robot: RobotModel, cfg: verify.VerifyConfig, samples: dict[str, pd.DataFrame], duration_s: float) -> dict[str, Any]:
     old = baseline_module()
     old_cfg = old.VerifyConfig()  # the baseline's defaults: 50 iterations, the same contact model
-    settings = [("before: baseline simulate, 50 iterations", old.simulate, old_cfg),
-                ("after: new loop, 50 iterations", verify.simulate, dataclasses.replace(cfg, solver_iterations=50)),
-                (f"after: new loop, configured ({cfg.solver_iterations} iterations)", verify.simulate, cfg)]
+    one_ms = {"time_step_s": 0.001, "servo_time_constant_s": 0.01}  # the baseline's step and servo (positionGain 0.1)
+    settings = [("before: baseline simulate, 1 ms, 50 iterations", old.simulate, old_cfg),
+                ("after: new loop, 1 ms, 50 iterations", verify.simulate,
+                 dataclasses.replace(cfg, solver_iterations=50, **one_ms)),
+                ("after: new loop, 1 ms, 30 iterations", verify.simulate,
+                 dataclasses.replace(cfg, solver_iterations=30, **one_ms)),
+                (f"after: configured ({cfg.time_step_s * 1000:g} ms, {cfg.solver_iterations} iterations)",
+                 verify.simulate, cfg)]
     rows = []
     load0 = os.getloadavg()
     print(f"{'setting':52s} {'sample':12s} {'f':>4s} {'sim s':>6s} {'wall s':>7s} {'cpu s':>6s} {'x wall':>7s} "
@@ -128,7 +135,7 @@ def speed(robot: RobotModel, cfg: verify.VerifyConfig, samples: dict[str, pd.Dat
         sim = sum(r["simulated_s"] for r in sel)
         per[label] = {"simulated_s": sim, "wall_s": sum(r["wall_s"] for r in sel), "cpu_s": sum(r["cpu_s"] for r in sel),
                       "per_core": sim / sum(r["wall_s"] for r in sel), "per_cpu_s": sim / sum(r["cpu_s"] for r in sel)}
-    before, loop, after = (per[s[0]] for s in settings)
+    before, loop, _one_ms_30, after = (per[s[0]] for s in settings)
     step_us = {50: bare_step_us(robot, 50), cfg.solver_iterations: bare_step_us(robot, cfg.solver_iterations)}
     load1 = os.getloadavg()
     summary = {
@@ -151,37 +158,44 @@ def speed(robot: RobotModel, cfg: verify.VerifyConfig, samples: dict[str, pd.Dat
 
 
 def sweep(robot: RobotModel, cfg: verify.VerifyConfig, iterations: list[int], samples_dir: Path,
-          previous: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The sweep's rows (and the previous run's rows of other iteration counts on the same samples) and table."""
+          previous: dict[str, Any] | None = None, steps: list[float] | None = None) -> dict[str, Any]:
+    """The sweep's rows (and the previous run's rows of other (step, iteration count) settings on the same
+    samples) and table; ``steps``: physics steps [s] (default the configured one), the servo's time constant
+    the configured one at every step."""
+    steps = steps or [cfg.time_step_s]
+    settings = [(st, it) for st in steps for it in iterations]
     files = sorted(samples_dir.glob("*.parquet"))
     frames = {p.stem: read_parquet(p)[0] for p in files}
     shas = {p.stem: sha256_file(p) for p in files}
     # the previous run's rows count only for the very same sample files
     rows = [r for r in (previous or {}).get("rows", [])
-            if r["iterations"] not in iterations and shas.get(r["sample"]) == r.get("sample_sha256")]
+            if (r.get("time_step_s", 0.001), r["iterations"]) not in settings
+            and shas.get(r["sample"]) == r.get("sample_sha256")
+            and r.get("servo_time_constant_s", 0.01) == cfg.servo_time_constant_s]
     load0 = os.getloadavg()
-    print(f"{'iter':>4s} {'sample':12s} {'f':>4s} {'max deg':>8s} {'rms deg':>8s} {'margin mm':>9s} {'slip mm':>8s} "
-          f"{'x cpu':>6s}  verdict")
-    for it in iterations:
-        c = dataclasses.replace(cfg, solver_iterations=it)
+    print(f"{'ms':>4s} {'iter':>4s} {'sample':12s} {'f':>4s} {'max deg':>8s} {'rms deg':>8s} {'margin mm':>9s} "
+          f"{'slip mm':>8s} {'x cpu':>6s}  verdict")
+    for st, it in settings:
+        c = dataclasses.replace(cfg, solver_iterations=it, time_step_s=st)
         for name, frame in frames.items():
             for f in c.frictions:
                 r, wall, cpu = timed(verify.simulate, frame, robot, c, friction=f)
                 sim = r["simulated_s"] + c.settle_s
-                row = {"iterations": it, "sample": name, "sample_sha256": shas[name], "friction": f,
+                row = {"time_step_s": st, "servo_time_constant_s": c.servo_time_constant_s, "iterations": it,
+                       "sample": name, "sample_sha256": shas[name], "friction": f,
                        "passed": r["passed"], "reason": r["reason"],
                        "simulated_s": sim, "wall_s": wall, "cpu_s": cpu, **{k: r[k] for k in (
                            "max_tracking_error_deg", "rms_tracking_error_deg", "min_cop_margin_mm", "max_foot_slip_mm",
                            "max_trunk_tilt_deg", "final_position_error_mm", "cop_zmp_rms_mm")}}
                 rows.append(row)
-                print(f"{it:4d} {name:12s} {f:4.1f} {row['max_tracking_error_deg']:8.4f} {row['rms_tracking_error_deg']:8.4f} "
+                print(f"{st * 1000:4g} {it:4d} {name:12s} {f:4.1f} {row['max_tracking_error_deg']:8.4f} {row['rms_tracking_error_deg']:8.4f} "
                       f"{row['min_cop_margin_mm']:9.2f} {row['max_foot_slip_mm']:8.3f} {sim / cpu:6.2f}  {r['reason'][:50]}",
                       flush=True)
     table = []
-    for it in sorted({r["iterations"] for r in rows}):
-        sel = [r for r in rows if r["iterations"] == it]
+    for st, it in sorted({(r.get("time_step_s", 0.001), r["iterations"]) for r in rows}):
+        sel = [r for r in rows if (r.get("time_step_s", 0.001), r["iterations"]) == (st, it)]
         table.append({
-            "iterations": it, "samples": len({r["sample"] for r in sel}),
+            "time_step_s": st, "iterations": it, "samples": len({r["sample"] for r in sel}),
             "passed_samples": sum(all(r["passed"] for r in sel if r["sample"] == s) for s in {r["sample"] for r in sel}),
             "max_tracking_error_deg": max(r["max_tracking_error_deg"] for r in sel),
             "max_rms_tracking_error_deg": max(r["rms_tracking_error_deg"] for r in sel),
@@ -191,10 +205,10 @@ def sweep(robot: RobotModel, cfg: verify.VerifyConfig, iterations: list[int], sa
             "per_cpu_s": sum(r["simulated_s"] for r in sel) / sum(r["cpu_s"] for r in sel),
             "per_core": sum(r["simulated_s"] for r in sel) / sum(r["wall_s"] for r in sel),
         })
-    print(f"\n{'iter':>4s} {'passed':>7s} {'max deg':>8s} {'paper max':>9s} {'rms deg':>8s} {'margin mm':>9s} "
+    print(f"\n{'ms':>4s} {'iter':>4s} {'passed':>7s} {'max deg':>8s} {'paper max':>9s} {'rms deg':>8s} {'margin mm':>9s} "
           f"{'slip mm':>8s} {'x cpu':>6s} {'x wall':>6s}")
     for t in table:
-        print(f"{t['iterations']:4d} {t['passed_samples']:>3d}/{t['samples']:<3d} {t['max_tracking_error_deg']:8.4f} "
+        print(f"{t['time_step_s'] * 1000:4g} {t['iterations']:4d} {t['passed_samples']:>3d}/{t['samples']:<3d} {t['max_tracking_error_deg']:8.4f} "
               f"{t['paper_speed_max_tracking_error_deg']:9.4f} {t['max_rms_tracking_error_deg']:8.4f} "
               f"{t['min_cop_margin_mm']:9.2f} {t['max_foot_slip_mm']:8.3f} {t['per_cpu_s']:6.2f} {t['per_core']:6.2f}")
     return {"rows": rows, "table": table, "samples_dir": str(samples_dir), "sample_sha256": shas,
@@ -219,6 +233,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speed", action="store_true", help="before/after speed (the default mode)")
     ap.add_argument("--sweep", type=int, nargs="*", default=None, help="solver iteration counts (default 10 15 20 30 50)")
+    ap.add_argument("--steps", type=float, nargs="+", default=None,
+                    help="the sweep's physics steps [s] (default the configured one)")
     ap.add_argument("--determinism", action="store_true")
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per speed sample [s]")
     ap.add_argument("--no-results", action="store_true", help="do not write bench/results.json")
@@ -236,7 +252,8 @@ def main() -> int:
         data["speed"] = speed(robot, cfg, samples, args.duration)
         data["summary"] = data["speed"]["summary"]
     if args.sweep is not None:
-        data["sweep"] = sweep(robot, cfg, args.sweep or [10, 15, 20, 30, 50], args.samples_dir, data.get("sweep"))
+        data["sweep"] = sweep(robot, cfg, args.sweep or [10, 15, 20, 30, 50], args.samples_dir, data.get("sweep"),
+                              args.steps)
     if args.determinism:
         data["determinism"] = determinism(ROOT / "processed" / "samples" / "p172_v028.parquet")
     if "summary" in data:

@@ -6,17 +6,17 @@ and returns the verdict and the metrics as a plain dict (the verify JSON without
 arguments: each run has its own DIRECT client (``BulletClient``), so runs in parallel processes never
 share physics state, and the same inputs give the same numbers.
 
-The simulation: the robot's URDF on a plane, gravity, ``cfg.time_step_s`` steps (1 ms), the joints under
+The simulation: the robot's URDF on a plane, gravity, ``cfg.time_step_s`` steps (2.5 ms), the joints under
 position control (``POSITION_CONTROL`` with target positions *and* target velocities, motor forces = the
-robot's effort limits), the sample's joint trajectory linearly interpolated to the step times. The robot is
+robot's effort limits, the servo's time constant ``cfg.servo_time_constant_s`` at any step), the sample's joint trajectory linearly interpolated to the step times. The robot is
 placed with the soles of its first pose at z = 0 and their mid-point on the planned one. Foot-ground
 contact comes from the paper's Table 1 through :func:`contact_parameters` (docs/contact_model.md). States
 are read every ``record_every`` steps (``cfg.record_rate_hz``), not every step, to keep the loop fast.
 
 Metrics (per friction; the sample's verdict is the worst):
   fell (and why: trunk tilt, base height, a non-foot link on the ground), largest trunk roll / pitch /
-  tilt, centre of pressure (normal-force-weighted contact points) and its smallest margin to the support
-  polygon (convex hull of the feet in contact), foot slip per stance, joint tracking error (max, RMS),
+  tilt, centre of pressure (normal-force-weighted contact points of the feet in contact) and its smallest
+  margin to the support polygon (convex hull of the same feet), foot slip per stance, joint tracking error (max, RMS),
   distance walked against planned, final position error, CoP against planned ZMP, peak joint torques.
 """
 
@@ -52,7 +52,8 @@ class VerifyConfig:
     """``[verify]`` of configs/pipeline.toml: simulation, contact model (PAPER Table 1) and pass thresholds."""
 
     # simulation
-    time_step_s: float = param(0.001, unit="s", min=1e-5, max=0.001, doc="physics step (1 ms or finer)")
+    time_step_s: float = param(0.0025, unit="s", min=1e-5, max=0.005,
+                               doc="physics step of the verification (the follow trial steps at the samples' rate)")
     solver_iterations: int = param(30, min=1, max=1000,
                                    doc="PyBullet constraint solver iterations (bench_verify.py --sweep: 30 passes every library sample)")
     record_rate_hz: float = param(200.0, unit="Hz", min=1.0, max=10000.0, doc="rate states are read at")
@@ -60,7 +61,10 @@ class VerifyConfig:
                                      doc="rate of the CoP trace kept in the JSON for plots (0 = none)")
     settle_s: float = param(0.2, unit="s", min=0.0, max=5.0,
                             doc="the first pose is held this long before the sample starts (not measured)")
-    position_gain: float = param(0.1, min=0.001, max=1.0, doc="PyBullet positionGain of the joint servos")
+    servo_time_constant_s: float = param(1.0 / 120.0, unit="s", min=1e-4, max=1.0,
+                                         doc="the joint servos close a position error with this time constant: "
+                                             "PyBullet positionGain = step / this (0.3 at 2.5 ms; the same "
+                                             "servo at any step)")
     velocity_gain: float = param(1.0, min=0.0, max=10.0, doc="PyBullet velocityGain of the joint servos")
     self_collision: bool = param(True, doc="feet/legs collide with each other (robot's exclude pairs apply)")
     frictions: tuple[float, ...] = param((0.8, 0.3), min=0.01, max=2.0,
@@ -89,8 +93,15 @@ class VerifyConfig:
     max_final_position_error_mm: float = param(50.0, unit="mm", min=0.0, doc="final mid-sole position vs plan")
     max_trunk_tilt_deg: float = param(10.0, unit="deg", min=0.0, max=90.0, doc="largest trunk tilt of a pass")
 
+    def validate(self) -> None:
+        if self.servo_time_constant_s < self.time_step_s:
+            raise ValueError(f"servo_time_constant_s ({self.servo_time_constant_s:g} s) must be >= time_step_s "
+                             f"({self.time_step_s:g} s): PyBullet's positionGain = step / time constant <= 1")
+
 
 # --------------------------------------------------------------------------------------------- contact
+
+
 @dataclass(frozen=True)
 class ContactParameters:
     """PyBullet contact parameters per contact point and what they were derived from."""
@@ -124,6 +135,27 @@ def contact_parameters(cfg: VerifyConfig, total_mass_kg: float) -> ContactParame
 
 
 # --------------------------------------------------------------------------------------------- geometry
+def feet_cop(force_n: NDArray[np.float64], moment_xy: NDArray[np.float64], min_force_n: float
+             ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Centre of pressure [m] (n, 2) of the feet in contact, and which feet are (n, 2) (left, right).
+
+    Args:
+        force_n: (n, 2) normal force of each foot [N].
+        moment_xy: (n, 2, 2) per foot, the sum of normal force x contact point (x, y) [N m].
+        min_force_n: a foot carrying less is not in contact.
+
+    The CoP is taken over the same feet as the support polygon: a foot lifting off (or landing) with less than
+    ``min_force_n`` is out of the polygon, so its last newtons do not pull the CoP towards it either. NaN where
+    no foot is in contact.
+    """
+    in_contact = force_n > min_force_n
+    total = (force_n * in_contact).sum(axis=1)
+    has = in_contact.any(axis=1)
+    cop = np.full((len(force_n), 2), np.nan)
+    cop[has] = (moment_xy * in_contact[..., None]).sum(axis=1)[has] / total[has, None]
+    return cop, in_contact
+
+
 def support_margin(point_xy: NDArray[np.float64], corners_xy: NDArray[np.float64]) -> float:
     """Signed distance [m] of a point to the boundary of the convex hull of ``corners_xy``.
 
@@ -260,6 +292,23 @@ def _stdout_silenced() -> Iterator[None]:
     """fd 1 to /dev/null for the block (PyBullet's DIRECT connect prints "argv[0]=" there)."""
     with _fds_silenced(1):
         yield
+
+
+def position_gain(cfg: VerifyConfig, time_step_s: float) -> float:
+    """PyBullet's positionGain for the servo time constant at this physics step.
+
+    PyBullet's position motor asks the solver for the joint velocity ``v* + positionGain (q* - q) / dt +
+    (velocityGain - 1)(v* - v)``: a position error decays at ``positionGain / dt`` per second, so the same servo
+    at another step needs ``positionGain = dt / time constant``.
+
+    Raises:
+        ValueError: the step is longer than the time constant (positionGain > 1).
+    """
+    kp = float(time_step_s) / cfg.servo_time_constant_s
+    if kp > 1.0:
+        raise ValueError(f"servo_time_constant_s {cfg.servo_time_constant_s:g} s is shorter than the physics step "
+                         f"{time_step_s:g} s")
+    return kp
 
 
 def engine_parameters(cfg: VerifyConfig) -> dict[str, Any]:
@@ -427,10 +476,12 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
         raw_joints: list[tuple[Any, ...]] = []
         raw_base: list[tuple[Any, ...]] = []
         raw_soles: list[tuple[Any, ...]] = []
-        raw_contact: list[tuple[float, float, float, float]] = []  # (force l, force r, sum f x, sum f y)
+        # (force l, force r, sum f x l, sum f y l, sum f x r, sum f y r): the moments per foot, so the CoP can be
+        # taken over the feet that count as in contact
+        raw_contact: list[tuple[float, float, float, float, float, float]] = []
         fell_reason: str | None = None
         forces = [float(e) for e in robot.effort]
-        kp = [cfg.position_gain] * len(jidx)
+        kp = [position_gain(cfg, dt)] * len(jidx)
         kd = [cfg.velocity_gain] * len(jidx)
         q_list = q_cmd[:-1].tolist()
         qd_list = qd_cmd[:-1].tolist()
@@ -463,7 +514,7 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
             pos, orn = base_state(body, physicsClientId=cid)
             raw_base.append((pos, orn))
             raw_soles.append(link_states(body, sole_links, computeForwardKinematics=1, physicsClientId=cid))
-            f_l = f_r = fx = fy = 0.0
+            f_l = f_r = fx_l = fy_l = fx_r = fy_r = 0.0
             other: int | None = None
             for cp in contact_points(bodyA=body, bodyB=plane, physicsClientId=cid):
                 li, fn = cp[3], cp[9]
@@ -472,14 +523,16 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
                     if fn > 0.0:
                         other = li
                     continue
+                pt = cp[6]
                 if side:
                     f_r += fn
+                    fx_r += fn * pt[0]
+                    fy_r += fn * pt[1]
                 else:
                     f_l += fn
-                pt = cp[6]
-                fx += fn * pt[0]
-                fy += fn * pt[1]
-            raw_contact.append((f_l, f_r, fx, fy))
+                    fx_l += fn * pt[0]
+                    fy_l += fn * pt[1]
+            raw_contact.append((f_l, f_r, fx_l, fy_l, fx_r, fy_r))
             r += 1
             # trunk tilt from vertical: the base z axis's z component (1 - 2 (x^2 + y^2) of the quaternion)
             cos_tilt = 1.0 - 2.0 * (orn[0] * orn[0] + orn[1] * orn[1])
@@ -505,8 +558,8 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
     rec_orn = np.array([b[1] for b in raw_base]).reshape(n, 4)
     rec_link_pos = np.array([(ls[0][4], ls[1][4]) for ls in raw_soles]).reshape(n, 2, 3)
     rec_link_orn = np.array([(ls[0][5], ls[1][5]) for ls in raw_soles]).reshape(n, 2, 4)
-    contact_rec = np.array(raw_contact).reshape(n, 4)
-    rec_force, rec_fxy = contact_rec[:, :2], contact_rec[:, 2:]
+    contact_rec = np.array(raw_contact).reshape(n, 6)
+    rec_force, rec_fxy_foot = contact_rec[:, :2], contact_rec[:, 2:].reshape(n, 2, 2)
 
     rec_k = (np.arange(n) + 1) * record_every - 1  # the step each record follows
     rec_t = t_steps[rec_k] - t_plan[0] if n else np.zeros(0)
@@ -516,13 +569,10 @@ def simulate(frame: pd.DataFrame, robot: RobotModel, cfg: VerifyConfig, *, frict
     rot_sole = quaternion_matrices(rec_link_orn)  # (n, 2, 3, 3)
     sole_pos = rec_link_pos + np.einsum("nsij,sj->nsi", rot_sole, sole_off)  # (n, 2, 3)
     rec_sole = sole_pos[..., :2]
-    in_contact = rec_force > cfg.min_contact_force_n  # (n, 2)
-    total = rec_force.sum(axis=1)
-    has_cop = total > cfg.min_contact_force_n
-    rec_cop = np.full((n, 2), np.nan)
-    rec_cop[has_cop] = rec_fxy[has_cop] / total[has_cop, None]
+    rec_cop, in_contact = feet_cop(rec_force, rec_fxy_foot, cfg.min_contact_force_n)
+    has_cop = in_contact.any(axis=1)
     rec_margin = np.full(n, np.nan)
-    rows = np.flatnonzero(has_cop & in_contact.any(axis=1))
+    rows = np.flatnonzero(has_cop)
     if rows.size:
         hx, hy = robot.foot_length_m / 2.0, robot.foot_width_m / 2.0
         local = np.array([[hx, hy, 0.0], [-hx, hy, 0.0], [-hx, -hy, 0.0], [hx, -hy, 0.0]])

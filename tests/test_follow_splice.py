@@ -176,3 +176,58 @@ def test_near_best_pairs_one_per_row_within_ratio() -> None:
     assert splice.near_best_pairs(pairs, 3.0) == [(3, 1, 0.10), (5, 0, 0.15), (7, 4, 0.29)]
     assert splice.near_best_pairs(pairs, 1.0) == [(3, 1, 0.10)]
     assert splice.near_best_pairs([], 3.0) == []
+
+
+def _two_steps(model, n_ds: int = 150, n_sw: int = 300):  # type: ignore[no-untyped-def]
+    """Double support (right foot 0.1 m ahead), a left swing 0 -> 0.2 m, double support, a right swing
+    0.1 -> 0.3 m, double support; the pelvis moves 0.05 -> 0.25 m. Rows, rates and support labels."""
+    rate = 1000.0
+    u = np.linspace(0.0, 1.0, n_sw)
+    s = 3 * u**2 - 2 * u**3
+    arc = 0.02 * np.sin(np.pi * u)
+    seg = [n_ds, n_sw, n_ds, n_sw, n_ds]
+    n = sum(seg)
+    lx = np.concatenate([np.zeros(n_ds), 0.2 * s, np.full(n_ds + n_sw + n_ds, 0.2)])
+    lz = np.concatenate([np.zeros(n_ds), arc, np.zeros(n_ds + n_sw + n_ds)])
+    rx = np.concatenate([np.full(n_ds + n_sw + n_ds, 0.1), 0.1 + 0.2 * s, np.full(n_ds, 0.3)])
+    rz = np.concatenate([np.zeros(n_ds + n_sw + n_ds), arc, np.zeros(n_ds)])
+    pel = np.column_stack([np.linspace(0.05, 0.25, n), np.zeros(n), np.full(n, 0.44)])
+    q = kin.legs_ik(model, np.column_stack([lx, np.full(n, 0.0625), lz]),
+                    np.column_stack([rx, np.full(n, -0.0625), rz]), pelvis_pos=pel)
+    sup = np.array(["double"] * n_ds + ["right"] * n_sw + ["double"] * n_ds + ["left"] * n_sw + ["double"] * n_ds)
+    return q, np.gradient(q, 1.0 / rate, axis=0), sup, rate
+
+
+@pytest.mark.parametrize("extra", [0.012, -0.015])
+def test_lengthen_stride_moves_the_robot_by_extra(model, extra: float) -> None:  # type: ignore[no-untyped-def]
+    """The travel changes by extra_m; nothing changes before the first swing or after the second; the first
+    swing lands extra_m further (the feet's spacing in the double support between grows by it) and the
+    rows stay smooth (no step in angle or rate larger than the walk's own)."""
+    q, qd, sup, rate = _two_steps(model)
+    q2, qd2, (a, land, b) = splice.lengthen_stride(model, q, qd, sup, "r", extra, rate)
+    assert (a, land, b) == (150, 450, 900)
+    x0, x1 = splice.odometry(model, q, sup), splice.odometry(model, q2, sup)
+    assert x1[-1] - x0[-1] == pytest.approx(extra, abs=2e-4)
+    np.testing.assert_array_equal(q2[:a], q[:a])
+    np.testing.assert_array_equal(q2[b:], q[b:])
+    s0, s1 = kin.sole_poses(model, q), kin.sole_poses(model, q2)
+    gap0 = s0["l"].pos[land:600, 0] - s0["r"].pos[land:600, 0]
+    gap1 = s1["l"].pos[land:600, 0] - s1["r"].pos[land:600, 0]
+    np.testing.assert_allclose(gap1 - gap0, extra, atol=1e-6)
+    # the planted right foot stays flat during the first swing: only its x relative to the pelvis changes
+    np.testing.assert_allclose(s1["r"].pos[a:land, 1:], s0["r"].pos[a:land, 1:], atol=1e-6)
+    assert np.abs(np.diff(q2, axis=0)).max() <= np.abs(np.diff(q, axis=0)).max() * 1.5 + 1e-9
+    np.testing.assert_allclose(qd2, np.gradient(q2, 1.0 / rate, axis=0), atol=0.05)
+
+
+def test_lengthen_stride_holds_without_a_second_swing_and_needs_a_swing(model) -> None:  # type: ignore[no-untyped-def]
+    """Rows that end after the first swing keep the pelvis extra_m ahead to their end; rows without a swing
+    of the other foot are refused."""
+    q, qd, sup, rate = _two_steps(model)
+    cut = 600
+    q2, _, (_a, _land, b) = splice.lengthen_stride(model, q[:cut], qd[:cut], sup[:cut], "r", 0.01, rate)
+    assert b == cut
+    x0, x1 = splice.odometry(model, q[:cut], sup[:cut]), splice.odometry(model, q2, sup[:cut])
+    assert x1[-1] - x0[-1] == pytest.approx(0.01, abs=2e-4)
+    with pytest.raises(ValueError, match="no swing"):
+        splice.lengthen_stride(model, q[:150], qd[:150], sup[:150], "r", 0.01, rate)

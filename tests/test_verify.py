@@ -421,3 +421,33 @@ def test_no_pybullet_banner_on_stdout_or_stderr() -> None:
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=Path(__file__).parent.parent,
                          check=True)
     assert res.stdout == "done\n" and "build time" not in res.stderr and "argv" not in res.stderr
+
+
+def test_feet_cop_uses_the_feet_in_contact_only() -> None:
+    """The CoP is the force-weighted mean of the feet in contact; a foot under the contact threshold (lifting
+    off) neither enters the polygon nor pulls the CoP towards it; no foot in contact gives NaN."""
+    force = np.array([[100.0, 100.0], [200.0, 3.0], [2.0, 1.0]])
+    # moments = force x the foot's CoP: left foot at x = 0, right foot at x = 0.2 m
+    cop_l, cop_r = np.array([0.0, 0.06]), np.array([0.2, -0.06])
+    moment = np.stack([np.outer(force[:, 0], cop_l), np.outer(force[:, 1], cop_r)], axis=1)
+    cop, on = verify.feet_cop(force, moment, 5.0)
+    np.testing.assert_allclose(cop[0], [0.1, 0.0])
+    np.testing.assert_allclose(cop[1], cop_l)  # the right foot's 3 N are left out (they would move it 3 mm)
+    assert np.isnan(cop[2]).all()
+    np.testing.assert_array_equal(on, [[True, True], [True, False], [False, False]])
+
+
+def test_servo_gain_keeps_its_time_constant_at_any_step(tmp_path: Path) -> None:
+    """positionGain = step / time constant (PyBullet's motor corrects gain x error / dt per second); a step
+    longer than the time constant is refused, by the config check too."""
+    from pipeline.config import load_section
+
+    cfg = dataclasses.replace(CFG, servo_time_constant_s=0.01)
+    assert verify.position_gain(cfg, 0.001) == pytest.approx(0.1)
+    assert verify.position_gain(cfg, 0.0025) == pytest.approx(0.25)
+    with pytest.raises(ValueError, match="shorter than the physics step"):
+        verify.position_gain(cfg, 0.02)
+    bad = tmp_path / "servo.toml"
+    bad.write_text("[verify]\ntime_step_s = 0.004\nservo_time_constant_s = 0.002\n")
+    with pytest.raises(Exception, match="servo_time_constant_s"):
+        load_section(bad, "verify", verify.VerifyConfig)

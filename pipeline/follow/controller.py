@@ -95,6 +95,10 @@ class FollowConfig:
                                  doc="a stop splice may take a pair of Q_c up to this x the best pair's, for a "
                                      "travel nearer the remaining distance")
     stop_tries: int = param(3, min=1, max=100, doc="splice pairs checked per deceleration (nearest travel first)")
+    stop_adjust_max_m: float = param(0.02, unit="m", min=0.0, max=0.1,
+                                     doc="the chosen stop's next stride is lengthened or shortened by up to this "
+                                         "to stand nearer the set distance (the library's travels are discrete; "
+                                         "0 = never)")
     stand_blend_s: float = param(1.0, unit="s", min=0.05, max=10.0,
                                  doc="quintic from the robot's standing pose onto the first sample's")
     # simulation (the rest comes from [verify]: step, solver, servo gains, contact model)

@@ -290,6 +290,52 @@ def transition(model: RobotModel, q_prev: Array, q0: Array, q_new: Array, rate_h
     return with_sole_offsets(model, q_new, off_p, off_r, rate_hz)
 
 
+def lengthen_stride(model: RobotModel, q: Array, qd: Array, support: NDArray[np.str_], stance: str, extra_m: float,
+                    rate_hz: float) -> tuple[Array, Array, tuple[int, int, int]]:
+    """Rows ``q`` (n, 12; rates ``qd``) whose travel is ``extra_m`` longer (negative: shorter) along the base's x.
+
+    ``stance`` is the foot on the ground at the rows' start. During the other foot's first swing the pelvis
+    moves ``extra_m`` further over the stance foot (a quintic ramp, zero rate at both ends) and the swinging
+    foot lands that much further on; during the stance foot's next swing it lands that much further too, so
+    from there on the robot is ``q``'s, moved by ``extra_m``. Without that second swing (the rows end in double
+    support) the pelvis stays ``extra_m`` ahead of the stance foot's planned place to the end. Nothing changes
+    while both feet are down before the first swing; the feet stay flat (the leg IK keeps the soles' poses).
+
+    Returns (q, qdot, (a, land, b)): the first swing starts at row a and lands at row ``land``; rows from b on
+    are ``q``'s own (b = n when the offset is held to the end).
+
+    Raises:
+        ValueError: the rows hold no swing of the other foot.
+        UnreachableError: a moved sole is out of the leg's reach.
+    """
+    n = len(q)
+    sup = np.asarray(support).astype(str)
+    own = "left" if stance == "l" else "right"     # the stance foot alone supports = the other foot swings
+    other = "right" if stance == "l" else "left"
+    first = _runs(sup == own)
+    if not first:
+        raise ValueError("the rows hold no swing of the other foot")
+    a1, b1 = first[0]
+    later = [r for r in _runs(sup == other) if r[0] >= b1]
+    ramp = np.zeros(n)
+    w = (np.arange(b1 - a1) + 0.5) / (b1 - a1)
+    ramp[a1:b1] = 10 * w**3 - 15 * w**4 + 6 * w**5
+    ramp[b1:] = 1.0
+    b = n
+    if later:
+        a2, b2 = later[0]
+        w2 = (np.arange(b2 - a2) + 0.5) / (b2 - a2)
+        ramp[a2:b2] = 1 - (10 * w2**3 - 15 * w2**4 + 6 * w2**5)
+        ramp[b2:] = 0.0
+        b = b2
+    zero = np.zeros((n, 3))
+    off_p = {stance: -np.outer(ramp, [float(extra_m), 0.0, 0.0]), ("r" if stance == "l" else "l"): zero}
+    out, outd = with_sole_offsets(model, q, off_p, {"l": zero, "r": zero}, rate_hz)
+    q_out, qd_out = q.copy(), qd.copy()
+    q_out[a1:b], qd_out[a1:b] = out[a1:b], outd[a1:b]
+    return q_out, qd_out, (a1, b1, b)
+
+
 def periodic_cycle(model: RobotModel, q: Array, rate_hz: float) -> tuple[Array, Array]:
     """Rows ``q`` (n + 1, 12) of one gait cycle (the last row = the next cycle's first) made periodic: the
     soles' end-of-cycle mismatch (base frame; position and velocity) is removed by a cubic Hermite offset

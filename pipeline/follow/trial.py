@@ -60,7 +60,7 @@ class _Sim:
     """The robot in its own PyBullet DIRECT client, set up as pipeline.verify.simulate does."""
 
     def __init__(self, robot: RobotModel, vcfg: verify.VerifyConfig, friction: float, q0: Array,
-                 base_xy: tuple[float, float]) -> None:
+                 base_xy: tuple[float, float], time_step_s: float) -> None:
         pybullet = verify._pybullet()  # noqa: SLF001 - imported with its build-time banner silenced
         from pybullet_utils.bullet_client import BulletClient
 
@@ -69,7 +69,7 @@ class _Sim:
         self.pb = pybullet
         self.c = c
         c.setGravity(0.0, 0.0, -verify.GRAVITY_MPS2)
-        c.setTimeStep(vcfg.time_step_s)
+        c.setTimeStep(time_step_s)
         c.setPhysicsEngineParameter(**verify.engine_parameters(vcfg))
         self.plane = c.createMultiBody(0, c.createCollisionShape(pybullet.GEOM_PLANE))
         c.changeDynamics(self.plane, -1, lateralFriction=1.0)
@@ -114,7 +114,7 @@ class _Sim:
         c.resetBasePositionAndOrientation(body, base0.tolist(), [0, 0, 0, 1])
         self.base_h0 = float(base0[2])
         self.forces = [float(e) for e in robot.effort]
-        self.kp = [vcfg.position_gain] * len(self.jidx)
+        self.kp = [verify.position_gain(vcfg, time_step_s)] * len(self.jidx)
         self.kd = [vcfg.velocity_gain] * len(self.jidx)
         self.vcfg = vcfg
 
@@ -237,10 +237,13 @@ def run_follow(
         idx.loc[i, ["step_length_m", "period_s", "speed_mps"]] = [tr.cycle_advance_m, tr.cycle_len / tr.rate_hz,
                                                                   tr.speed_mps]
     ctrl = FollowController(idx, cfg, weights=weights, tie_tolerance=tie_tolerance)
-    dt = vcfg.time_step_s
-    for tr in tracks.values():
-        if abs(tr.rate_hz * dt - 1.0) > 0.01:
-            raise ValueError(f"sample {tr.sample_id} has {tr.rate_hz:g} rows/s; the simulation steps at {1 / dt:g} Hz")
+    # the physics steps at the samples' rate (one row per step: splices, transitions and the log work in rows);
+    # contact model, solver and servo are [verify]'s (the servo's time constant, not PyBullet's per-step gain)
+    rates = np.array([tr.rate_hz for tr in tracks.values()], dtype=np.float64)
+    if not (rates.size and np.all(rates > 0) and np.ptp(rates) <= 0.01 * rates.min()):
+        raise ValueError(f"the library's samples have different row rates ({rates.min():g} to {rates.max():g} "
+                         f"rows/s); the follow trial plays one row per physics step")
+    dt = 1.0 / float(np.round(np.median(rates), 6))
     markers = list(person_meta.get("markers") or [c[:-2] for c in person.columns if c.endswith("_x")])
     t_p, rows_p = person_stream(person, markers)
     rate_p = float(person_meta.get("rate_hz") or 1.0 / np.median(np.diff(t_p)))
@@ -255,7 +258,7 @@ def run_follow(
     first = next(i for i in range(len(t_p)) if np.isfinite(rows_p[i, online._pelvis_idx, 0]).any())  # noqa: SLF001
     x_p0 = float(np.nanmean(rows_p[first, online._pelvis_idx, 0]))  # noqa: SLF001
     y_p0 = float(np.nanmean(rows_p[first, online._pelvis_idx, 1]))  # noqa: SLF001
-    sim = _Sim(robot, vcfg, cfg.friction, q_stand, (x_p0 - cfg.set_distance_m, y_p0))
+    sim = _Sim(robot, vcfg, cfg.friction, q_stand, (x_p0 - cfg.set_distance_m, y_p0), dt)
     plan = _Plan(q_stand)
     events: list[tuple[float, str]] = []
     decisions: list[Decision] = []
@@ -391,6 +394,61 @@ def run_follow(
         event(t, f"switch to {new.sample_id} rejected: {last}")
         return None
 
+    def build_stop(cur: splice.Track, tr: splice.Track, side: str, win: tuple[int, int], i0: int, j0: int,
+                   end: int, hold: tuple[int, Array] | None, extra_m: float
+                   ) -> tuple[Array, Array, float, splice.TransitionCheck] | None:
+        """The stop's rows: the robot's window up to row i0 (none when holding), the transition onto row j0 of
+        ``tr`` (its swing lengthened by ``extra_m``), the rest of ``tr``; with the travel odometry predicts and
+        the transition's check (with ``extra_m``, of every changed row). None = unreachable or outside the
+        limits."""
+        cs = cur.cycle_start
+        q_prev, q_0 = (hold[1], hold[1]) if hold is not None else (cur.cycle_q[i0 - 1], cur.cycle_q[i0])
+        try:
+            tq, tqd = splice.transition(robot, q_prev, q_0, tr.q[j0:end], tr.rate_hz,
+                                        support=tr.support[j0:end], stance=side)
+        except UnreachableError:
+            return None
+        chk = splice.check_transition(robot, tq, tqd, tr.support[j0:end], q_0 - tr.q[j0],
+                                      rate_hz=tr.rate_hz, velocity_safety=cfg.velocity_safety,
+                                      min_zmp_margin_m=cfg.min_zmp_margin_m, stance=side,
+                                      max_jump_deg=cfg.max_jump_deg)
+        if not chk.ok:
+            return None
+        new_q = np.concatenate([tq, tr.q[end:]])
+        new_qd = np.concatenate([tqd, tr.qd[end:]])
+        if extra_m:
+            # the swing in the transition lands extra_m further and the next swing follows (check both: the
+            # ZMP in the frame of the foot on the ground, the stance foot until the landing, then the other)
+            sup_new = tr.support[j0:]
+            try:
+                new_q, new_qd, (_a, land, b) = splice.lengthen_stride(robot, new_q, new_qd, sup_new, side,
+                                                                      extra_m, tr.rate_hz)
+            except (UnreachableError, ValueError):
+                return None
+            parts = [(0, land, side, q_0 - tr.q[j0])]
+            if b > land:
+                parts.append((land, b, "r" if side == "l" else "l", np.zeros(len(q_0))))
+            checks = [splice.check_transition(robot, new_q[p0:p1], new_qd[p0:p1], sup_new[p0:p1], jmp,
+                                              rate_hz=tr.rate_hz, velocity_safety=cfg.velocity_safety,
+                                              min_zmp_margin_m=cfg.min_zmp_margin_m, stance=st,
+                                              max_jump_deg=cfg.max_jump_deg) for p0, p1, st, jmp in parts]
+            bad = [c for c in checks if not c.ok]
+            if bad:
+                return None
+            chk = splice.TransitionCheck(True, "ok", checks[0].max_jump_deg,
+                                         max(c.max_velocity_ratio for c in checks),
+                                         min(c.min_zmp_margin_m for c in checks))
+        lead_q = cur.cycle_q[win[0]:i0] if hold is None else cur.cycle_q[:0]
+        lead_qd = cur.cycle_qd[win[0]:i0] if hold is None else cur.cycle_qd[:0]
+        q_rows = np.concatenate([lead_q, new_q])
+        qd_rows = np.concatenate([lead_qd, new_qd])
+        # predicted travel: odometry of exactly these rows (the transition's own travel included)
+        sup = np.concatenate([cur.support[cs + win[0]:cs + i0]
+                              if hold is None else np.array([], dtype=str), tr.support[j0:]])
+        pred = float(splice.odometry(robot, q_rows, sup)[-1]) if len(sup) == len(q_rows) else \
+            float(tr.base_x[-1] - tr.base_x[j0])
+        return q_rows, qd_rows, pred, chk
+
     def stop_rows(cur: splice.Track, side: str, t: float, hold: tuple[int, Array] | None = None
                   ) -> tuple[Array, Array, str] | None:
         """Rows that splice into a library sample's decelerating steps and stand the robot up where the
@@ -458,6 +516,7 @@ def run_follow(
         order = np.lexsort((np.abs(remaining - 0.5 * (near + far)), gap(remaining)))
         step = max(1, int(round(cfg.splice_step_s / dt)))
         best: tuple[float, Array, Array, str, float, splice.TransitionCheck] | None = None
+        best_args: tuple[splice.Track, int, int, int] | None = None
         for k in order[:cfg.stop_options]:
             _n, _f, tr, a, b = options[int(k)]
             nxt = [d for d in tr.ds if d[0] > a]
@@ -473,30 +532,25 @@ def run_follow(
             cands.sort()
             for _err, i, j in cands[:cfg.stop_tries]:
                 i0, j0 = win[0] + i, a + j
-                q_prev, q_0 = (hold[1], hold[1]) if hold is not None else (cur.cycle_q[i0 - 1], cur.cycle_q[i0])
-                try:
-                    tq, tqd = splice.transition(robot, q_prev, q_0, tr.q[j0:end], tr.rate_hz,
-                                                support=tr.support[j0:end], stance=side)
-                except UnreachableError:
+                built = build_stop(cur, tr, side, win, i0, j0, end, hold, 0.0)
+                if built is None:
                     continue
-                chk = splice.check_transition(robot, tq, tqd, tr.support[j0:end], q_0 - tr.q[j0],
-                                              rate_hz=tr.rate_hz, velocity_safety=cfg.velocity_safety,
-                                              min_zmp_margin_m=cfg.min_zmp_margin_m, stance=side,
-                                              max_jump_deg=cfg.max_jump_deg)
-                if not chk.ok:
-                    continue
-                lead_q = cur.cycle_q[win[0]:i0] if hold is None else cur.cycle_q[:0]
-                lead_qd = cur.cycle_qd[win[0]:i0] if hold is None else cur.cycle_qd[:0]
-                q_rows = np.concatenate([lead_q, tq, tr.q[end:]])
-                qd_rows = np.concatenate([lead_qd, tqd, tr.qd[end:]])
-                # predicted travel: odometry of exactly these rows (the transition's own travel included)
-                sup = np.concatenate([cur.support[cs + win[0]:cs + i0]
-                                      if hold is None else np.array([], dtype=str), tr.support[j0:]])
-                pred = float(splice.odometry(robot, q_rows, sup)[-1]) if len(sup) == len(q_rows) else \
-                    float(tr.base_x[-1] - tr.base_x[j0])
+                q_rows, qd_rows, pred, chk = built
                 cost = abs(remaining - pred)
                 if best is None or cost < best[0]:
                     best = (cost, q_rows, qd_rows, tr.sample_id, pred, chk)
+                    best_args = (tr, i0, j0, end)
+        if best is not None and best_args is not None and cfg.stop_adjust_max_m > 0 and best[0] > 1e-4:
+            # the library's travels are discrete: lengthen or shorten the chosen stop's swing by what is left
+            # (at most stop_adjust_max_m; odometry is not exactly linear in it, so a second pass corrects)
+            tr, i0, j0, end = best_args
+            extra = 0.0
+            for _ in range(2):
+                extra = float(np.clip(extra + remaining - best[4], -cfg.stop_adjust_max_m, cfg.stop_adjust_max_m))
+                built = build_stop(cur, tr, side, win, i0, j0, end, hold, extra)
+                if built is None or abs(remaining - built[2]) >= best[0]:
+                    break
+                best = (abs(remaining - built[2]), built[0], built[1], tr.sample_id, built[2], built[3])
         if halt is not None and (best is None or halt[0] <= best[0]):
             _e, k0, n_ramp, trav_h = halt
             if k0 == -1:
