@@ -259,8 +259,98 @@ def test_library_query_sees_changes_to_the_frame() -> None:
 
 
 def test_the_bound_excludes_most_rows() -> None:
-    """On a 40 000-row index a top-10 query scores only a few hundred rows (the speed/step-length bound works)."""
+    """On a 40 000-row index a top-10 query scores only a few hundred rows, most answered by the guessed run."""
     df = generated(40_000, seed=2)
     ri = retrieval.RetrievalIndex(df, weights=W, tie_tolerance=TOL)
-    scored = [ri._candidates(retrieval._target_col(t), 10)[0].size for t in targets(np.random.default_rng(3), 30)]
+    got = [ri._candidates(retrieval._target_params(t), 10) for t in targets(np.random.default_rng(3), 60)]
+    scored = [rows.size for rows, _, _ in got]
     assert np.median(scored) < 1000 and max(scored) <= len(df)
+    # kth known: the run alone held every row the threshold admits (no second gather)
+    assert np.mean([kth is not None for _, _, kth in got]) > 0.5
+
+
+# ------------------------------------------------------------------------------------------- internals
+def _spy_covers(monkeypatch: pytest.MonkeyPatch) -> list[bool]:
+    """Record every RetrievalIndex._covers answer (guess accepted or not)."""
+    seen: list[bool] = []
+    real = retrieval.RetrievalIndex._covers
+
+    def spy(self, *a):  # type: ignore[no-untyped-def]
+        seen.append(real(self, *a))
+        return seen[-1]
+
+    monkeypatch.setattr(retrieval.RetrievalIndex, "_covers", spy)
+    return seen
+
+
+@pytest.mark.parametrize("guess_rows", [3, 12, 60, 2000])
+def test_guess_accepted_or_not_gives_the_reference(monkeypatch: pytest.MonkeyPatch, guess_rows: int) -> None:
+    """A run too short for its window falls back to the window's rows (one or several chunks); either way the
+    ranking equals the reference, and both outcomes happen."""
+    monkeypatch.setattr(retrieval, "_GUESS_ROWS", guess_rows)
+    seen = _spy_covers(monkeypatch)
+    df = generated(30_000, seed=21, odd=40)
+    ri = retrieval.RetrievalIndex(df, weights=W, tie_tolerance=TOL)
+    for i, t in enumerate(targets(np.random.default_rng(5), 40)):
+        assert_same(ri, df, t, (1, 10, 25, 100)[i % 4])
+    if guess_rows == 3:
+        assert not all(seen)  # too short: the fallback ran
+    if guess_rows == 2000:
+        assert any(seen)
+
+
+def test_short_chunk_runs_cross_chunks() -> None:
+    """When the target's chunk holds fewer than k rows the run takes 2 g rows around it across chunks; equal to
+    the reference for targets over the whole speed range and k up to a fifth of the table."""
+    df = generated(2100, seed=2, odd=0)
+    ri = retrieval.RetrievalIndex(df, weights=W, tie_tolerance=TOL)
+    crossed = 0
+    for v in np.quantile(df["speed_mps"], np.linspace(0, 1, 21)):
+        for k in (150, 300, 450):
+            t = T(0.15, 0.15 / float(v), float(v), {"height_m": 1.7})
+            lay, lo, hi = ri._guess_run(retrieval._target_params(t), k)
+            c = int(np.searchsorted(lay.starts, lo, side="right")) - 1
+            crossed += hi > lay.ends[c]
+            assert hi - lo >= k
+            assert_same(ri, df, t, k)
+    assert crossed > 0
+
+
+def test_flat_and_broadcast_scoring_equal_s_ret(monkeypatch: pytest.MonkeyPatch) -> None:
+    """_score_rows (flat block up to _TILE_ROWS rows, broadcasting above) equals similarity.s_ret value for value."""
+    df = generated(5000, seed=4, grid=False)
+    ri = retrieval.RetrievalIndex(df, weights=(0.3, 0.1, 0.6), tie_tolerance=TOL)
+    tp = (0.13, 1.7, 0.13 / 1.7)
+    for lo, hi in ((0, 1), (100, 160), (0, retrieval._TILE_ROWS), (0, 5000)):
+        xr = ri._a.xr[lo:hi]
+        ref = similarity.s_ret(xr[:, 0], xr[:, 1], xr[:, 2], target_step_length_m=tp[0], target_period_s=tp[1],
+                               target_speed_mps=tp[2], weights=(0.3, 0.1, 0.6))
+        assert np.array_equal(ri._score_rows(xr, np.array(tp)), ref)
+    monkeypatch.setattr(retrieval, "_TILE_ROWS", 8)  # every run above the tile: the broadcasting branch
+    for t in targets(np.random.default_rng(6), 10):
+        assert_same(ri, df, t, 10, weights=(0.3, 0.1, 0.6))
+
+
+def test_sorted_copies_are_consistent() -> None:
+    """Both copies hold every usable row once, chunk by chunk in speed, by step length inside a chunk, and
+    every speed quarter lies in the middle half of the chunk _guess_run picks."""
+    df = generated(9000, seed=12, odd=90)
+    ri = retrieval.RetrievalIndex(df, weights=W, tie_tolerance=TOL)
+    usable = np.flatnonzero(np.isfinite(ri._x).all(axis=0) & (ri._x > 0).all(axis=0))
+    qr = ri._quarter
+    for lay in (ri._a, ri._b):
+        assert np.array_equal(np.sort(lay.perm), usable)
+        assert np.all(np.diff(lay.key) >= 0) and lay.starts[0] == 0 and lay.ends[-1] == usable.size
+        assert lay.starts[1:] == lay.ends[:-1]
+        for c, (a, b) in enumerate(zip(lay.starts, lay.ends, strict=True)):
+            assert np.all(np.diff(lay.frac[a:b]) >= 0) and np.all(np.diff(lay.xr[a:b, 0]) >= 0)
+            v = lay.xr[a:b, 2]
+            assert v.min() == lay.vmin[c] and v.max() == lay.vmax[c]
+            assert np.array_equal(lay.xr[a:b], ri._x[:, lay.perm[a:b]].T)
+    for q in range(len(ri._qv)):
+        lay, c = (ri._a, q // 4) if 1 <= q % 4 <= 2 else (ri._b, (q + 2) // 4)
+        a, b = lay.starts[c], lay.ends[c]
+        # quarter q = speed-order positions q*qr .. (q+1)*qr - 1: inside the chunk, a quarter from either end
+        # (or at the table's end)
+        assert a <= q * qr and min((q + 1) * qr, usable.size) <= b
+        assert (q * qr - a >= qr or a == 0) and (b - (q + 1) * qr >= qr or b == usable.size)
