@@ -61,9 +61,9 @@ class VerifyConfig:
                                      doc="rate of the CoP trace kept in the JSON for plots (0 = none)")
     settle_s: float = param(0.2, unit="s", min=0.0, max=5.0,
                             doc="the first pose is held this long before the sample starts (not measured)")
-    servo_time_constant_s: float = param(1.0 / 120.0, unit="s", min=1e-4, max=1.0,
+    servo_time_constant_s: float = param(0.0075, unit="s", min=1e-4, max=1.0,
                                          doc="the joint servos close a position error with this time constant: "
-                                             "PyBullet positionGain = step / this (0.3 at 2.5 ms; the same "
+                                             "PyBullet positionGain = step / this (0.33 at 2.5 ms; the same "
                                              "servo at any step)")
     velocity_gain: float = param(1.0, min=0.0, max=10.0, doc="PyBullet velocityGain of the joint servos")
     self_collision: bool = param(True, doc="feet/legs collide with each other (robot's exclude pairs apply)")
