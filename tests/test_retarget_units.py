@@ -92,6 +92,21 @@ def test_compose_plan_phases_feet_and_zmp() -> None:
     assert np.abs(np.diff(zmp, axis=0)).max() < 0.01  # continuous
 
 
+def test_compose_plan_keeps_each_foot_on_its_side() -> None:
+    """A person's foot landing across the midline (OpenCap walkingTS1: the right foot 2 mm left of it) is
+    placed min_half_width_m out on its own side, so the robot's feet never cross; a foot on its own side but
+    too close keeps its side too, one far enough out keeps its y."""
+    steps = _steady()
+    steps[1] = compose.SteadyStep("r", 0.1, +0.002, 0.8, 0.3, 0.03)   # across the midline
+    steps[2] = compose.SteadyStep("l", 0.1, 0.01, 0.8, 0.3, 0.03)     # own side, too close
+    plan = compose.compose_plan(steps, half_width_m=0.0625, hold_s=0.5, squat_s=1.0, shift_s=1.0, n_accel=2,
+                                n_decel=2, transition_height_m=0.02, min_half_width_m=0.06)
+    steady = [st for st in plan.steps if st.phase == "steady"]
+    assert [st.side for st in steady] == ["l", "r", "l", "r"]
+    assert [st.end[1] for st in steady] == pytest.approx([0.0625, -0.06, 0.06, -0.0625])
+    assert all((st.end[1] > 0) == (st.side == "l") for st in plan.steps)
+
+
 def test_swing_profile_leaves_and_lands_at_rest() -> None:
     """Swing progress and lift have zero velocity at lift-off and landing, even with a person's shape."""
     u = np.linspace(0, 1, 101)

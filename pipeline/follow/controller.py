@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from pipeline import library, similarity
+from pipeline import library, retrieval, similarity
 from pipeline.config import param
 
 DISTANCE_MODES = ("at_start", "fixed")
@@ -165,6 +165,8 @@ class FollowController:
                                       "speed_mps": r.speed_mps} for r in self.index.itertuples()}
         v = self.index["speed_mps"].to_numpy(float)
         self.speed_range_mps = (float(np.nanmin(v)), float(np.nanmax(v)))
+        # queried every cycle: the index itself, not library.query's DataFrame (which costs ~2.4 ms to build)
+        self._retrieval = retrieval.RetrievalIndex(self.index, weights=self.weights, tie_tolerance=tie_tolerance)
 
     def params(self, sample_id: str) -> Mapping[str, float]:
         """Walking parameters of a library sample (step length, period, speed)."""
@@ -184,9 +186,8 @@ class FollowController:
             v, period = v_c, step / v_c
         feats = {k: float(x) for k, x in (body or {}).items()
                  if k in similarity.BODY_FEATURES and x is not None and np.isfinite(x) and x > 0}
-        ranked = library.query(self.index, library.Target(step, period, v, feats), weights=self.weights,
-                               tie_tolerance=self.tie_tolerance, top_k=min(5, len(self.index)))
-        best = str(ranked["sample_id"].iloc[0])
+        ranked = self._retrieval.query(library.Target(step, period, v, feats), min(5, len(self.index)))
+        best = str(ranked.ids[0])
         if current_id is None or current_id == best:
             s_prev, chosen, switch = 1.0, best, current_id is None
         else:
@@ -194,6 +195,6 @@ class FollowController:
             switch = s_prev < self.cfg.hysteresis_beta
             chosen = best if switch else current_id
         return Decision(time_s, float(person_step_length_m), float(person_speed_mps), float(error_m),
-                        float(error_rate_mps), v, step, period, best, float(ranked["s_ret"].iloc[0]), current_id,
-                        float(s_prev), chosen, bool(switch), saturated, tuple(ranked["sample_id"].astype(str)),
+                        float(error_rate_mps), v, step, period, best, float(ranked.s_ret[0]), current_id,
+                        float(s_prev), chosen, bool(switch), saturated, tuple(str(i) for i in ranked.ids),
                         "high" if v_raw > hi else "low" if v_raw < lo else "")

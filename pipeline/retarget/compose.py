@@ -237,8 +237,10 @@ def compose_plan(
         if not first_step:
             t += ds
         x = feet[other(side)][0] + advance
-        y = float(np.sign(y) * max(abs(y), min_half_width_m)) if y != 0 else (
-            min_half_width_m if side == "l" else -min_half_width_m)
+        # the foot's side, not the sign of the measured y, says which side of the midline it lands on: a
+        # person's foot landing across the midline (OpenCap walkingTS1's right foot, 2 mm left of it) would
+        # cross the robot's feet; at least min_half_width_m out on its own side
+        y = max(float(y), min_half_width_m) if side == "l" else min(float(y), -min_half_width_m)
         steps.append(RobotStep(side, t, t + swing, feet[side], (x, y), height, phase, progress, lift))
         feet[side] = (x, y)
         t += swing
