@@ -87,3 +87,24 @@ def test_closing_step_predicts_standing_position(walk) -> None:  # type: ignore[
     walking_end = max(s.next_lift_s for s in g.steps)
     assert t_close > walking_end
     assert pred == pytest.approx(float(np.mean(rows[-1, :4, 0])), abs=0.03)
+
+
+def test_step_speed_is_the_median_of_recent_cycles() -> None:
+    """The step speed the pause and the stop compare with: the median of the last n cycles, so one mis-timed
+    gait event (a 0.257 m/s cycle among 0.2 m/s ones, seen on a synthetic 0.2 m/s walker whose lift-off was found
+    early in a marker gap) does not move it; the trial's first (half) swing counts only while it is alone."""
+    from pipeline.follow.online import PersonStep
+
+    g = OnlineGait(MARKERS, 120.0)
+    assert np.isnan(g.step_speed(3))
+
+    def step(v: float, first: bool = False) -> PersonStep:
+        return PersonStep("l", 0.0, 0.4, 2.7, 0.55, 0.55 / v, v, first)
+
+    g.steps.append(step(0.1, first=True))
+    assert g.step_speed(3) == pytest.approx(0.1)
+    g.steps += [step(0.2), step(0.257), step(0.198)]
+    assert g.step_speed(3) == pytest.approx(0.2)
+    assert g.step_speed(1) == pytest.approx(0.198)
+    g.steps += [step(0.12), step(0.1)]  # a real slow-down shows within two cycles
+    assert g.step_speed(3) == pytest.approx(0.12)

@@ -69,8 +69,12 @@ class FollowConfig:
     closing_gap_m: float = param(0.05, unit="m", min=0.0, max=0.5,
                                  doc="... and closer than this (a slowing person's walking double support is wider)")
     pause_speed_ratio: float = param(0.85, min=0.0, max=1.0,
-                                     doc="at a landing, the person's pelvis slower than this x their last step's "
-                                         "speed: the robot waits in double support (0 = never)")
+                                     doc="at a landing, the person's pelvis slower than this x their recent step "
+                                         "speed (step_speed_steps): the robot waits in double support (0 = never)")
+    step_speed_steps: int = param(3, min=1, max=20,
+                                  doc="the person's step speed the pause and the stop compare with: the median of "
+                                      "this many latest gait cycles' speeds (one mis-timed gait event does not "
+                                      "start a pause; 1 = the latest cycle's)")
     pause_ramp_s: float = param(0.4, unit="s", min=0.05, max=2.0,
                                 doc="the robot's playback slows to rest (and restarts) over this long")
     final_band_mm: float = param(10.0, unit="mm", min=0.0, doc="settled when |error| stays within this (PAPER: 10)")

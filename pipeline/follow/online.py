@@ -262,16 +262,25 @@ class OnlineGait:
                 return st
         return None
 
-    def closing_position(self, fraction: float, max_gap_m: float = 0.05) -> float | None:
+    def step_speed(self, n: int = 3) -> float:
+        """The person's recent walking speed by steps [m/s]: the median of the last ``n`` completed gait
+        cycles' speeds (the trial's first, half, swing left out while there are others); NaN
+        before the first. One mis-timed event (an early lift-off found in a marker gap makes a 2.14 s stride
+        of a 2.74 s one: 0.257 m/s at 0.2 m/s) does not move it; a real slow-down moves it within a step or two.
+        """
+        full = [st.speed_mps for st in self.steps if not st.first] or [st.speed_mps for st in self.steps]
+        return float(np.median(full[-max(1, int(n)):])) if full else float("nan")
+
+    def closing_position(self, fraction: float, max_gap_m: float = 0.05, speed_steps: int = 3) -> float | None:
         """The person's predicted standing position [m] once both feet are down side by side (the same shoe
         marker of both feet closer than ``fraction`` x the last step length and than ``max_gap_m``: a person
         slowing down takes shorter steps, but the feet of a walking double support stay a step apart) and the
         pelvis has slowed below
-        half the last step's speed: the markers' mean x plus the pelvis offset over them measured at the
+        half the recent step speed (``step_speed(speed_steps)``): the markers' mean x plus the pelvis offset over them measured at the
         standing start; None otherwise."""
         if not self.steps or any(not f.in_contact for f in self._feet.values()):
             return None
-        if not self.speed_now_mps < 0.5 * self.steps[-1].speed_mps:
+        if not self.speed_now_mps < 0.5 * self.step_speed(speed_steps):
             return None
         for k in (0, 1):
             xl, xr = self._mx["l"][k], self._mx["r"][k]

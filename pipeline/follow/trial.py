@@ -590,7 +590,8 @@ def run_follow(
                 if j_p >= len(t_p):
                     stop_time, stop_target = t, online.position_m - d_ref
                     event(t, "capture ended: the person is taken as stopped")
-                elif (pred := online.closing_position(cfg.closing_fraction, cfg.closing_gap_m)) is not None:
+                elif (pred := online.closing_position(cfg.closing_fraction, cfg.closing_gap_m,
+                                                              cfg.step_speed_steps)) is not None:
                     stop_time, stop_target = t, max(pred, online.position_m) - d_ref
                     event(t, f"person closes the feet: predicted stop at x = {pred:.3f} m")
                 elif online.walking() or not (abs(online.speed_now_mps) < cfg.stop_speed_mps):
@@ -649,7 +650,7 @@ def run_follow(
                     half_adv = first_half if boundary == "r" else current.cycle_advance_m - first_half
                     # wait only when the next half cycle could take the robot past its place (robot not far behind)
                     if (stop_time is None and cfg.pause_speed_ratio > 0 and last is not None and n_ramp >= 20
-                            and online.speed_now_mps < cfg.pause_speed_ratio * last.speed_mps
+                            and online.speed_now_mps < cfg.pause_speed_ratio * online.step_speed(cfg.step_speed_steps)
                             and error_now(t) < half_adv):
                         rq, rqd = warp_rows(current, win0[0], n_ramp, down=True)
                         plan.append(rq, rqd)
@@ -734,7 +735,8 @@ def run_follow(
                         current = tracks[res[2]]
                         mode, paused = "final", None
                     elif stop_time is not None or (
-                            last is not None and online.speed_now_mps >= cfg.pause_speed_ratio * last.speed_mps):
+                            last is not None
+                            and online.speed_now_mps >= cfg.pause_speed_ratio * online.step_speed(cfg.step_speed_steps)):
                         # the person has stopped (and standing here is not the best stop), or walks on at
                         # their latest step's pace (a closing or slower step alone does not end the wait)
                         rq, rqd = warp_rows(current, hold_i, n_ramp, down=False)
