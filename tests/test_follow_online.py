@@ -108,3 +108,31 @@ def test_step_speed_is_the_median_of_recent_cycles() -> None:
     assert g.step_speed(1) == pytest.approx(0.198)
     g.steps += [step(0.12), step(0.1)]  # a real slow-down shows within two cycles
     assert g.step_speed(3) == pytest.approx(0.12)
+
+
+def test_speed_dip_sees_a_slow_down_not_the_steps() -> None:
+    """The pelvis's 0.5 s speed against its slowest 0.5 s over the stride before: a steady walk whose pelvis
+    speed dips once per step (+-4 %, as the synthetic 0.2 m/s walker's) never falls under 0.95 x that; a walker
+    slowing at 0.1 m/s^2 does within 0.5 s, while the 1 s speed is still above 0.85 x the walking speed."""
+    g = OnlineGait(MARKERS, 240.0)
+    v, stride = 0.2, 2.74
+    t = np.arange(0.0, 20.0, 1 / 240)
+    x = v * t + 0.04 * v * stride / (4 * np.pi) * np.sin(4 * np.pi * t / stride)  # speed v (1 + 0.04 cos)
+    assert all(np.isnan(g.speed_dip(0.5, stride)))  # nothing seen yet
+    ratios = []
+    for ti, xi in zip(t, x, strict=True):
+        g._pos_long.append((float(ti), float(xi)))  # noqa: SLF001 - the pelvis positions push() keeps
+        while ti - g._pos_long[0][0] > 12.0:  # noqa: SLF001
+            g._pos_long.popleft()  # noqa: SLF001
+        if ti > 5.0 and int(round(ti * 240)) % 24 == 0:
+            v_now, v_min = g.speed_dip(0.5, stride)
+            ratios.append(v_now / v_min)
+    assert min(ratios) > 0.95
+    # now slow down at 0.1 m/s^2 from t = 20 s
+    t2 = 20.0 + np.arange(1, 1 + int(0.5 * 240)) / 240
+    x2 = x[-1] + v * (t2 - 20.0) - 0.05 * (t2 - 20.0) ** 2
+    for ti, xi in zip(t2, x2, strict=True):
+        g._pos_long.append((float(ti), float(xi)))  # noqa: SLF001
+    v_now, v_min = g.speed_dip(0.5, stride)
+    assert v_now < 0.95 * v_min
+    assert (x2[-1] - np.interp(t2[-1] - 1.0, np.r_[t, t2], np.r_[x, x2])) / 1.0 > 0.85 * v  # the 1 s speed: not yet

@@ -75,6 +75,11 @@ class FollowConfig:
                                   doc="the person's step speed the pause and the stop compare with: the median of "
                                       "this many latest gait cycles' speeds (one mis-timed gait event does not "
                                       "start a pause; 1 = the latest cycle's)")
+    pause_short_window_s: float = param(0.5, unit="s", min=0.05, max=5.0,
+                                        doc="... or the pelvis's speed over this window is under (1 - "
+                                            "pause_dip_margin) x its slowest over the stride before")
+    pause_dip_margin: float = param(0.05, min=0.0, max=1.0,
+                                    doc="see pause_short_window_s (1 = that test off)")
     pause_ramp_s: float = param(0.4, unit="s", min=0.05, max=2.0,
                                 doc="the robot's playback slows to rest (and restarts) over this long")
     final_band_mm: float = param(10.0, unit="mm", min=0.0, doc="settled when |error| stays within this (PAPER: 10)")

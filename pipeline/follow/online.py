@@ -262,6 +262,29 @@ class OnlineGait:
                 return st
         return None
 
+    def speed_dip(self, window_s: float, span_s: float) -> tuple[float, float]:
+        """(the pelvis's mean speed over the last ``window_s``, the smallest mean speed over any ``window_s``
+        ending in the ``span_s`` before that) [m/s]; NaN until ``window_s + span_s`` has been seen.
+
+        Over a stride the pelvis's speed dips once per step (at 0.2 m/s to 0.96 x its mean over 0.5 s, at the
+        paper's 0.025 m/s to 0.80 x): a speed under the smallest of the stride before is a slow-down, seen
+        sooner than by a long window. Computed on demand (the follower asks at the robot's landings).
+        """
+        long = self._pos_long
+        if len(long) < 3 or not (window_s > 0 and span_s > 0):
+            return float("nan"), float("nan")
+        t = np.fromiter((p[0] for p in long), dtype=np.float64, count=len(long))
+        x = np.fromiter((p[1] for p in long), dtype=np.float64, count=len(long))
+        t_now = t[-1]
+        if t_now - t[0] < window_s + span_s - 1e-9:
+            return float("nan"), float("nan")
+        v_now = float((x[-1] - np.interp(t_now - window_s, t, x)) / window_s)
+        ends = t[(t >= t_now - window_s - span_s) & (t <= t_now - window_s)]
+        if ends.size == 0:
+            return v_now, float("nan")
+        v_prev = (np.interp(ends, t, x) - np.interp(ends - window_s, t, x)) / window_s
+        return v_now, float(v_prev.min())
+
     def step_speed(self, n: int = 3) -> float:
         """The person's recent walking speed by steps [m/s]: the median of the last ``n`` completed gait
         cycles' speeds (the trial's first, half, swing left out while there are others); NaN

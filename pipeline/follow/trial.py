@@ -394,6 +394,19 @@ def run_follow(
         event(t, f"switch to {new.sample_id} rejected: {last}")
         return None
 
+    def dipping(t: float, half_s: float | None = None, half_m: float = 0.0) -> bool:
+        """The person's pelvis, over the last pause_short_window_s, is slower than (1 - pause_dip_margin) x
+        its slowest such window over the stride before (a slow-down, seen before the 1 s speed shows it), and
+        (with ``half_s``) at that speed the robot's next half cycle (half_s, half_m) would take it past its
+        place: a person who only slows to a slower walk while the robot is behind does not stop the robot."""
+        st = online.last_full_step
+        if cfg.pause_dip_margin >= 1.0 or st is None:
+            return False
+        v_now, v_min = online.speed_dip(cfg.pause_short_window_s, st.stride_time_s)
+        if not (np.isfinite(v_now) and np.isfinite(v_min) and v_now < (1.0 - cfg.pause_dip_margin) * v_min):
+            return False
+        return half_s is None or error_now(t) + v_now * half_s - half_m < 0.0
+
     def build_stop(cur: splice.Track, tr: splice.Track, side: str, win: tuple[int, int], i0: int, j0: int,
                    end: int, hold: tuple[int, Array] | None, extra_m: float
                    ) -> tuple[Array, Array, float, splice.TransitionCheck] | None:
@@ -648,9 +661,11 @@ def run_follow(
                     first_half = float(current.base_x[current.cycle_start + current.cycle_half]
                                        - current.base_x[current.cycle_start])
                     half_adv = first_half if boundary == "r" else current.cycle_advance_m - first_half
+                    half_rows = current.cycle_half if boundary == "r" else current.cycle_len - current.cycle_half
                     # wait only when the next half cycle could take the robot past its place (robot not far behind)
                     if (stop_time is None and cfg.pause_speed_ratio > 0 and last is not None and n_ramp >= 20
-                            and online.speed_now_mps < cfg.pause_speed_ratio * online.step_speed(cfg.step_speed_steps)
+                            and (online.speed_now_mps < cfg.pause_speed_ratio * online.step_speed(cfg.step_speed_steps)
+                                 or dipping(t, half_rows / current.rate_hz, half_adv))
                             and error_now(t) < half_adv):
                         rq, rqd = warp_rows(current, win0[0], n_ramp, down=True)
                         plan.append(rq, rqd)
@@ -736,9 +751,12 @@ def run_follow(
                         mode, paused = "final", None
                     elif stop_time is not None or (
                             last is not None
-                            and online.speed_now_mps >= cfg.pause_speed_ratio * online.step_speed(cfg.step_speed_steps)):
+                            and online.speed_now_mps >= cfg.pause_speed_ratio * min(
+                                online.step_speed(cfg.step_speed_steps), last.speed_mps)
+                            and not dipping(t)):
                         # the person has stopped (and standing here is not the best stop), or walks on at
-                        # their latest step's pace (a closing or slower step alone does not end the wait)
+                        # their latest step's pace, or the recent steps' if that is slower (a person who slowed
+                        # to a slower walk is followed as soon as one slower cycle shows it), and no longer slows
                         rq, rqd = warp_rows(current, hold_i, n_ramp, down=False)
                         w_start = hold_i - n_ramp // 2
                         end = current.cycle_half if boundary == "r" else current.cycle_len
