@@ -505,8 +505,11 @@ def run_follow(
             # resting in double support: it may also walk on a little inside the same window and halt again
             h_i = hold[0]
             w_end = next((b for a, b in cur.cycle_ds if a <= h_i < b), h_i + 1)
-            n_ramp = (min(int(cfg.pause_ramp_s / dt), w_end - h_i - 2) // 2) * 2
-            if cfg.stop_halt and n_ramp >= 20:
+            n_full = (min(int(cfg.pause_ramp_s / dt), w_end - h_i - 2) // 2) * 2
+            # the ramps' own travel is the least it can walk: shorter ramps (down to a quarter) reach nearer places
+            for n_ramp in sorted({n_full, (n_full // 4) * 2, (n_full // 8) * 2}, reverse=True):
+                if not (cfg.stop_halt and n_ramp >= 20):
+                    continue
                 ks = np.arange(h_i + n_ramp // 2, w_end - n_ramp // 2, max(1, int(round(cfg.splice_step_s / dt))))
                 if ks.size:
                     trav = cur.base_x[cs + ks + n_ramp // 2] - cur.base_x[cs + h_i]
