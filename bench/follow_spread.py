@@ -72,16 +72,16 @@ def main() -> int:
               f"{r['rms_following_error_mm']:7.1f} {r['switches']:8d} {r['fell']}")
     summary: dict[str, object] = {"variants": len(rows), "failed": len(rows) - len(ok)}
     if ok:
-        mx = sorted(float(r["max_following_error_mm"]) for r in ok)  # type: ignore[arg-type]
-        fin = sorted(abs(float(r["final_error_mm"])) for r in ok)  # type: ignore[arg-type]
+        pairs = [(float(r["max_following_error_mm"]), float(r["final_error_mm"])) for r in ok]  # type: ignore[arg-type]
+        mx = sorted(m for m, _ in pairs)
+        fin = sorted(abs(f) for _, f in pairs)
+        within = sum(m <= 52.0 and abs(f) <= 10.0 for m, f in pairs)
         summary |= {"max_error_mm_min": mx[0], "max_error_mm_median": mx[len(mx) // 2], "max_error_mm_max": mx[-1],
                     "abs_final_mm_median": fin[len(fin) // 2], "abs_final_mm_max": fin[-1],
-                    "within_52mm_and_10mm": sum(float(r["max_following_error_mm"]) <= 52.0  # type: ignore[arg-type]
-                                                and abs(float(r["final_error_mm"])) <= 10.0 for r in ok),  # type: ignore[arg-type]
-                    "fell": sum(bool(r["fell"]) for r in ok)}
+                    "within_52mm_and_10mm": within, "fell": sum(bool(r["fell"]) for r in ok)}
         print(f"max error {mx[0]:.1f}-{mx[-1]:.1f} mm (median {mx[len(mx) // 2]:.1f}); |final| median "
-              f"{fin[len(fin) // 2]:.1f}, max {fin[-1]:.1f} mm; inside 52 / 10 mm: "
-              f"{summary['within_52mm_and_10mm']} of {len(ok)}; fell: {summary['fell']}")
+              f"{fin[len(fin) // 2]:.1f}, max {fin[-1]:.1f} mm; inside 52 / 10 mm: {within} of {len(ok)}; "
+              f"fell: {summary['fell']}")
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / f"follow_spread_{args.trial}.json").write_text(
         json.dumps({"trial": args.trial, "rows": rows, "summary": summary, "synth": synth}, indent=2) + "\n")

@@ -8,7 +8,8 @@ share physics state, and the same inputs give the same numbers.
 
 The simulation: the robot's URDF on a plane, gravity, ``cfg.time_step_s`` steps (2.5 ms), the joints under
 position control (``POSITION_CONTROL`` with target positions *and* target velocities, motor forces = the
-robot's effort limits, the servo's time constant ``cfg.servo_time_constant_s`` at any step), the sample's joint trajectory linearly interpolated to the step times. The robot is
+robot's effort limits, the servo's time constant ``cfg.servo_time_constant_s`` at any step), the sample's
+joint trajectory linearly interpolated to the step times. The robot is
 placed with the soles of its first pose at z = 0 and their mid-point on the planned one. Foot-ground
 contact comes from the paper's Table 1 through :func:`contact_parameters` (docs/contact_model.md). States
 are read every ``record_every`` steps (``cfg.record_rate_hz``), not every step, to keep the loop fast.
@@ -94,9 +95,7 @@ class VerifyConfig:
     max_trunk_tilt_deg: float = param(10.0, unit="deg", min=0.0, max=90.0, doc="largest trunk tilt of a pass")
 
     def validate(self) -> None:
-        if self.servo_time_constant_s < self.time_step_s:
-            raise ValueError(f"servo_time_constant_s ({self.servo_time_constant_s:g} s) must be >= time_step_s "
-                             f"({self.time_step_s:g} s): PyBullet's positionGain = step / time constant <= 1")
+        position_gain(self, self.time_step_s)  # the servo's time constant must not be shorter than the step
 
 
 # --------------------------------------------------------------------------------------------- contact

@@ -299,7 +299,8 @@ class OnlineGait:
         marker of both feet closer than ``fraction`` x the last step length and than ``max_gap_m``: a person
         slowing down takes shorter steps, but the feet of a walking double support stay a step apart) and the
         pelvis has slowed below
-        half the recent step speed (``step_speed(speed_steps)``): the markers' mean x plus the pelvis offset over them measured at the
+        half the recent step speed (``step_speed(speed_steps)``): the markers' mean x plus the pelvis offset
+        over them measured at the
         standing start; None otherwise."""
         if not self.steps or any(not f.in_contact for f in self._feet.values()):
             return None

@@ -415,16 +415,19 @@ def run_follow(
         the transition's check (with ``extra_m``, of every changed row). None = unreachable or outside the
         limits."""
         cs = cur.cycle_start
+
+        def check(q: Array, qd: Array, sup: np.ndarray, jump: Array, stance: str) -> splice.TransitionCheck:
+            return splice.check_transition(robot, q, qd, sup, jump, rate_hz=tr.rate_hz,
+                                           velocity_safety=cfg.velocity_safety, min_zmp_margin_m=cfg.min_zmp_margin_m,
+                                           stance=stance, max_jump_deg=cfg.max_jump_deg)
+
         q_prev, q_0 = (hold[1], hold[1]) if hold is not None else (cur.cycle_q[i0 - 1], cur.cycle_q[i0])
         try:
             tq, tqd = splice.transition(robot, q_prev, q_0, tr.q[j0:end], tr.rate_hz,
                                         support=tr.support[j0:end], stance=side)
         except UnreachableError:
             return None
-        chk = splice.check_transition(robot, tq, tqd, tr.support[j0:end], q_0 - tr.q[j0],
-                                      rate_hz=tr.rate_hz, velocity_safety=cfg.velocity_safety,
-                                      min_zmp_margin_m=cfg.min_zmp_margin_m, stance=side,
-                                      max_jump_deg=cfg.max_jump_deg)
+        chk = check(tq, tqd, tr.support[j0:end], q_0 - tr.q[j0], side)
         if not chk.ok:
             return None
         new_q = np.concatenate([tq, tr.q[end:]])
@@ -441,12 +444,8 @@ def run_follow(
             parts = [(0, land, side, q_0 - tr.q[j0])]
             if b > land:
                 parts.append((land, b, "r" if side == "l" else "l", np.zeros(len(q_0))))
-            checks = [splice.check_transition(robot, new_q[p0:p1], new_qd[p0:p1], sup_new[p0:p1], jmp,
-                                              rate_hz=tr.rate_hz, velocity_safety=cfg.velocity_safety,
-                                              min_zmp_margin_m=cfg.min_zmp_margin_m, stance=st,
-                                              max_jump_deg=cfg.max_jump_deg) for p0, p1, st, jmp in parts]
-            bad = [c for c in checks if not c.ok]
-            if bad:
+            checks = [check(new_q[p0:p1], new_qd[p0:p1], sup_new[p0:p1], jmp, st) for p0, p1, st, jmp in parts]
+            if not all(c.ok for c in checks):
                 return None
             chk = splice.TransitionCheck(True, "ok", checks[0].max_jump_deg,
                                          max(c.max_velocity_ratio for c in checks),
